@@ -76,7 +76,7 @@ def main() -> None:
 
     from ego2map.scenes.scene import load_scene
     from ego2map.sim.camera import CameraSpec, projection_matrix, view_matrix
-    from ego2map.sim.renderer import CLIP_FAR, CLIP_NEAR, Frame, Renderer, expand_scene, gl_context
+    from ego2map.sim.renderer import CLIP_FAR, CLIP_NEAR, TEXTURE_FILTER, Frame, Renderer, expand_scene, gl_context
 
     if args.scene:
         scene, scene_name = load_scene(args.scene), args.scene
@@ -111,7 +111,7 @@ def main() -> None:
     image = mesh.textures[0]
     texture = ctx.texture((image.shape[1], image.shape[0]), 3, image.tobytes())
     texture.build_mipmaps()
-    texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+    texture.filter = TEXTURE_FILTER
     size = (w, h)
     fbo = ctx.framebuffer([ctx.renderbuffer(size, 4), ctx.renderbuffer(size, 1, dtype="f4"),
                            ctx.renderbuffer(size, 1, dtype="i4")], ctx.depth_renderbuffer(size))

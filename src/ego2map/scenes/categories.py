@@ -48,3 +48,10 @@ def mpcat40_id(name: str) -> int:
 MPCAT40_TO_SMNET = np.zeros(len(MPCAT40), dtype=np.uint8)
 for _k, _name in enumerate(SMNET_CLASSES, start=1):
     MPCAT40_TO_SMNET[mpcat40_id(_name)] = _k
+
+
+def colorize(category: np.ndarray) -> np.ndarray:
+    """An (…, 3) uint8 image of mpcat40 ids in Matterport's category colours (void drawn black)."""
+    palette = MPCAT40_COLORS.copy()
+    palette[0] = 0
+    return palette[np.clip(category, 0, len(palette) - 1)]

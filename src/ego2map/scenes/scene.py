@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from PIL import Image
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ego2map.errors import SceneError
+from ego2map.fileio import atomic_write
 from ego2map.scenes.categories import MPCAT40
 
 FORMAT_VERSION = 1
@@ -129,6 +131,27 @@ class Scene:
         """``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` of the vertices."""
         return np.stack([self.vertices.min(0), self.vertices.max(0)])
 
+    def part_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bounding boxes of the connected parts (faces linked by shared vertices) of the mesh.
+
+        Returns ``(lo (P, 3), hi (P, 3), instance (P,))``; a part spanning several instances is listed under
+        the last of them, which does not happen in procedural houses (every primitive has its own vertices).
+        """
+        f = self.faces
+        nf, nv = len(f), len(self.vertices)
+        rows = np.repeat(np.arange(nf), 3)
+        graph = coo_matrix((np.ones(3 * nf), (rows, f.ravel() + nf)), shape=(nf + nv, nf + nv))
+        _, labels = connected_components(graph, directed=False)
+        _, part = np.unique(labels[:nf], return_inverse=True)
+        tri = self.vertices[f]
+        n = int(part.max()) + 1 if nf else 0
+        lo, hi = np.full((n, 3), np.inf, np.float32), np.full((n, 3), -np.inf, np.float32)
+        np.minimum.at(lo, part, tri.min(axis=1))
+        np.maximum.at(hi, part, tri.max(axis=1))
+        inst = np.zeros(n, np.int32)
+        inst[part] = self.face_instance
+        return lo, hi, inst
+
     def instance_faces(self, instance_id: int) -> np.ndarray:
         """Indices of the faces labelled with ``instance_id``."""
         return np.flatnonzero(self.face_instance == instance_id)
@@ -184,8 +207,8 @@ class Scene:
             "light_dir": list(canon.light_dir),
             "meta": canon.meta,
         }
-        _atomic_write(folder / GLB_NAME, tm_scene.export(file_type="glb"))
-        _atomic_write(folder / JSON_NAME, json.dumps(sidecar, indent=1).encode())
+        atomic_write(folder / GLB_NAME, tm_scene.export(file_type="glb"))
+        atomic_write(folder / JSON_NAME, json.dumps(sidecar, indent=1).encode())
         return folder
 
 
@@ -195,20 +218,6 @@ def _pbr_material(m: Material, textures: list[np.ndarray]) -> trimesh.visual.mat
     return trimesh.visual.material.PBRMaterial(
         name=m.name, baseColorFactor=rgba, baseColorTexture=image, metallicFactor=0.0, roughnessFactor=1.0
     )
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_scene(folder: str | os.PathLike) -> Scene:

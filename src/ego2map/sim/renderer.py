@@ -30,6 +30,9 @@ AMBIENT = 0.45
 DIFFUSE = 0.55
 CLIP_NEAR = 0.01
 CLIP_FAR = 1000.0
+# Bilinear within the nearest mip level: trilinear filtering cost 10-15 % of the one-core frame rate (llvmpipe,
+# 320×320, procedural house) for a difference that is hard to see.
+TEXTURE_FILTER = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
 
 VERTEX_DTYPE = np.dtype(
     [("pos", np.float32, 3), ("normal", np.float32, 3), ("uv", np.float32, 2), ("color", np.float32, 3),
@@ -247,7 +250,7 @@ class Renderer:
         for image in mesh.textures:
             tex = ctx.texture((image.shape[1], image.shape[0]), 3, image.tobytes())
             tex.build_mipmaps()
-            tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            tex.filter = TEXTURE_FILTER
             self._textures.append(tex)
         self._draws = [(self._textures[t], first, count) for t, first, count in mesh.draws]
         self._scene_objects = [self._rgb_vao, self._geo_vao, self._rgb_prog, self._geo_prog, self._vbo,

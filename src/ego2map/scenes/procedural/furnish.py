@@ -125,7 +125,8 @@ PROGRAMS: dict[str, tuple[Entry, ...]] = {
         Entry(S["shelving"], chance=0.3), _PLANT, Entry(S["floor_lamp"], chance=0.3), _PICTURES,
     ),
     "bathroom": (
-        Entry(S["toilet"], required=True), Entry(S["vanity"], required=True, children=(Entry(S["basin"], required=True),)),
+        Entry(S["toilet"], required=True),
+        Entry(S["vanity"], required=True, children=(Entry(S["basin"], required=True),)),
         Entry(S["mirror"], chance=0.8), Entry(S["bathtub"], chance=0.5), Entry(S["shower"], chance=0.4),
         Entry(S["towel"], (1, 2), 0.7), Entry(S["cabinet"], chance=0.3), Entry(S["plant"], chance=0.2),
     ),
@@ -241,9 +242,9 @@ class RoomPlanner:
             return False
         if hi[1] > self.height - 0.05:
             return False
-        if parent is None or item.spec.place in ("front", "around"):
-            if any(_overlap(lo, hi, klo, khi, 0.0) for klo, khi in self.keep_out):
-                return False
+        on_floor = parent is None or item.spec.place in ("front", "around")
+        if on_floor and any(_overlap(lo, hi, klo, khi, 0.0) for klo, khi in self.keep_out):
+            return False
         gap = 1e-4 if item.spec.place.startswith("on:") else GAP
         return not any(_overlap(lo, hi, *other.lo_hi(), gap) for other in self.items if other is not parent)
 
@@ -361,16 +362,15 @@ class RoomPlanner:
 
     # -- placing --------------------------------------------------------------------------------------------
 
-    def place(self, entry: Entry, clutter: float, parent: Item | None = None) -> list[Item]:
-        """Place ``entry`` (and its children); returns the items placed."""
+    def place(self, entry: Entry, clutter: float, parent: Item | None = None) -> None:
+        """Place ``entry`` and its children, appending to ``items`` what fits."""
         rng = self.rng
         chance = 1.0 if entry.required else min(1.0, entry.chance * clutter)
         if rng.random() >= chance:
-            return []
+            return
         lo, hi = entry.count
         hi = lo + round((hi - lo) * min(1.0, clutter)) if not entry.required else hi
         n = int(rng.integers(lo, hi + 1))
-        placed = []
         for k in range(n):
             spec = entry.spec
             name = f"{spec.model}_{self.room.id}_{len(self.items)}"
@@ -379,11 +379,9 @@ class RoomPlanner:
             for w, d, h in (sampled, (spec.w[0], spec.d[0], sampled[2])):
                 item = self._first_fit(spec, name, w, d, h, parent, k, n, entry.gap)
                 if item is not None:
-                    placed.append(item)
                     for child in entry.children:
-                        placed += self.place(child, clutter, item)
+                        self.place(child, clutter, item)
                     break
-        return placed
 
     def _first_fit(self, spec: Spec, name: str, w, d, h, parent: Item | None, k: int, n: int, gap) -> Item | None:
         floor_item = not spec.place.startswith("on:") and spec.d[1] > 0.05
@@ -396,7 +394,6 @@ class RoomPlanner:
             self.items.append(item)
             return item
         return None
-        return placed
 
 
 def furnish(layout: Layout, rng: np.random.Generator, clutter: float) -> list[Item]:

@@ -7,6 +7,7 @@ Local frame: x runs along the item's width ``w``, z from its back (z = 0, agains
 from __future__ import annotations
 
 import colorsys
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -132,9 +133,10 @@ def _carcass(rng, w, d, h, name: str, fronts: int, color: Color | None = None) -
     body = Look(name, color or (wood(rng) if rng.random() < 0.6 else painted(rng)), "planks", 1.0)
     front = Look(f"{name}_front", tuple(min(1.0, c * 1.12) for c in body.color), "planks", 1.0)
     handle = Look("handle", STEEL)
-    parts = [_box(0, 0.05, 0, w, h, d - 0.02, body), _box(0.02, 0, 0.02, w - 0.02, 0.05, d - 0.04, Look("plinth", DARK))]
+    parts = [_box(0, 0.05, 0, w, h, d - 0.02, body),
+             _box(0.02, 0, 0.02, w - 0.02, 0.05, d - 0.04, Look("plinth", DARK))]
     rows = np.linspace(0.07, h - 0.02, fronts + 1)
-    for y0, y1 in zip(rows[:-1], rows[1:]):
+    for y0, y1 in itertools.pairwise(rows):
         parts.append(_box(0.02, y0 + 0.01, d - 0.02, w - 0.02, y1 - 0.01, d - 0.005, front))
         ym = (y0 + y1) / 2
         parts.append(_box(w / 2 - 0.06, ym - 0.01, d - 0.005, w / 2 + 0.06, ym + 0.01, d, handle))
