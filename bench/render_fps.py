@@ -76,7 +76,15 @@ def main() -> None:
 
     from ego2map.scenes.scene import load_scene
     from ego2map.sim.camera import CameraSpec, projection_matrix, view_matrix
-    from ego2map.sim.renderer import CLIP_FAR, CLIP_NEAR, TEXTURE_FILTER, Frame, Renderer, expand_scene, gl_context
+    from ego2map.sim.renderer import (
+        CLIP_FAR,
+        CLIP_NEAR,
+        TEXTURE_FILTER,
+        Frame,
+        Renderer,
+        expand_scene,
+        gl_context,
+    )
 
     if args.scene:
         scene, scene_name = load_scene(args.scene), args.scene
@@ -161,7 +169,7 @@ def main() -> None:
 
 
 def random_poses(scene, n: int, rng) -> list:
-    """``n`` poses at uniform positions inside the scene's rooms (its bounds if it has none), uniform headings."""
+    """``n`` poses at uniform positions in the scene's rooms (its bounds if it has none), uniform headings."""
     import numpy as np
 
     from ego2map.sim.camera import Pose

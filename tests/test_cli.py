@@ -34,7 +34,8 @@ def test_generate_from_yaml_config(tmp_path):
         (["scene", "show", "{tmp}/missing"], "scene file not found"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--rooms", "2-3"], "rooms must be"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--set", "colour=red"], "unknown key"),
-        (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--config", "{tmp}/no.yaml"], "config file not found"),
+        (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--config", "{tmp}/no.yaml"],
+         "config file not found"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, argv, message):

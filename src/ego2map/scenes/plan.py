@@ -14,7 +14,7 @@ ROOM_COLORS = {"living_room": "#f3e6c8", "kitchen": "#e0f0d8", "dining_room": "#
 _HIDDEN = {mpcat40_id(c) for c in ("floor", "ceiling")}
 
 
-def draw_plan(scene: Scene, ax: Axes, max_height: float = 2.2, legend: bool = True) -> None:
+def draw_plan(scene: Scene, ax: Axes, max_height: float = 1.8, legend: bool = True) -> None:
     """Draw ``scene`` seen from above onto ``ax``: x to the right, z downwards (so −z, heading 0, is up)."""
     for r in scene.regions:
         x0, z0, x1, z1 = r.bounds

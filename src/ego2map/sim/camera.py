@@ -19,7 +19,7 @@ from ego2map.errors import ConfigError
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """Image size in pixels, horizontal field of view in radians, camera height above the feet and depth range.
+    """Image size in pixels, horizontal field of view in radians, height above the feet and depth range.
 
     Pixels are square: the vertical field of view follows from ``hfov`` and the aspect ratio.
     """

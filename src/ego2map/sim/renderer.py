@@ -12,7 +12,6 @@ a single draw of a shader that writes only depth and ids.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -26,12 +25,13 @@ from ego2map.sim.camera import CameraSpec, Pose, camera_position, projection_mat
 
 OUTPUTS = ("rgb", "depth", "semantic")
 BACKGROUND_RGB = (0.85, 0.87, 0.9)
-AMBIENT = 0.45
-DIFFUSE = 0.55
+AMBIENT = 0.5
+DIFFUSE = 0.5
+BOUNCE = 0.3  # light reflected up from the floor, so that ceilings and undersides are not left in the dark
 CLIP_NEAR = 0.01
 CLIP_FAR = 1000.0
-# Bilinear within the nearest mip level: trilinear filtering cost 10-15 % of the one-core frame rate (llvmpipe,
-# 320×320, procedural house) for a difference that is hard to see.
+# Bilinear within the nearest mip level: trilinear filtering cost 10-15 % of the one-core frame rate
+# (llvmpipe, 320×320, procedural house) for a difference that is hard to see.
 TEXTURE_FILTER = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
 
 VERTEX_DTYPE = np.dtype(
@@ -58,6 +58,7 @@ flat out int v_instance;
 uniform vec3 u_to_light;
 uniform float u_ambient;
 uniform float u_diffuse;
+uniform float u_bounce;
 in vec3 in_normal;
 in vec2 in_uv;
 in vec3 in_color;
@@ -72,7 +73,7 @@ void main() {
 #ifdef WITH_RGB
     // Double-sided: light the side the camera sees (face windings of scans are inconsistent).
     vec3 n = dot(in_normal, u_eye.xyz - in_pos) < 0.0 ? -in_normal : in_normal;
-    v_color = in_color * (u_ambient + u_diffuse * max(dot(n, u_to_light), 0.0));
+    v_color = in_color * (u_ambient + u_diffuse * max(dot(n, u_to_light), 0.0) + u_bounce * max(-n.y, 0.0));
     v_uv = in_uv;
 #endif
 }
@@ -117,14 +118,14 @@ def gl_context() -> moderngl.Context:
     Parent and child then each create a new context on next use, and renderers rebuild their GL objects.
     """
     global _CONTEXT, _CONTEXT_PID
-    if _CONTEXT is None or _CONTEXT_PID != os.getpid():
+    if _CONTEXT is None or os.getpid() != _CONTEXT_PID:
         try:
             _CONTEXT = moderngl.create_standalone_context(require=330, backend="egl")
         except Exception as exc:  # moderngl and glcontext raise plain Exceptions of many kinds
             reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise RendererError(
-                "could not create a headless OpenGL (EGL) context: install libegl1 libgl1-mesa-dri libegl-mesa0 "
-                f"(Debian/Ubuntu) or an NVIDIA driver ({reason})"
+                "could not create a headless OpenGL (EGL) context: install libegl1 libgl1-mesa-dri "
+                f"libegl-mesa0 (Debian/Ubuntu) or an NVIDIA driver ({reason})"
             ) from None
         _CONTEXT_PID = os.getpid()
     return _CONTEXT
@@ -132,7 +133,7 @@ def gl_context() -> moderngl.Context:
 
 def gl_context_if_live() -> moderngl.Context | None:
     """The shared context if this process has one, without creating it."""
-    return _CONTEXT if _CONTEXT_PID == os.getpid() else None
+    return _CONTEXT if os.getpid() == _CONTEXT_PID else None
 
 
 def _terminate_before_fork() -> None:
@@ -140,7 +141,8 @@ def _terminate_before_fork() -> None:
     ctx = gl_context_if_live()
     if ctx is None:
         return
-    egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+    # The soname glcontext loaded; find_library would spawn ldconfig inside the fork hook.
+    egl = ctypes.CDLL("libEGL.so.1")
     egl.eglGetCurrentDisplay.restype = ctypes.c_void_p
     egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
     egl.eglTerminate.argtypes = [ctypes.c_void_p]
@@ -180,8 +182,8 @@ class Frame:
 class ExpandedMesh:
     """A scene as per-face-vertex records sorted by texture, and the draw ranges that follow from it.
 
-    ``textures`` lists the images to upload (the scene's, then a 1×1 white one for untextured materials), each
-    flipped so its rows run bottom-up as OpenGL expects of UVs with v up; ``draws`` holds
+    ``textures`` lists the images to upload (the scene's, then a 1×1 white one for untextured materials),
+    each flipped so its rows run bottom-up as OpenGL expects of UVs with v up; ``draws`` holds
     ``(texture index, first vertex, vertex count)`` for every texture that has faces.
     """
 
@@ -195,7 +197,7 @@ def expand_scene(scene: Scene) -> ExpandedMesh:
     white = len(scene.textures)
     mat_texture = np.array([white if m.texture is None else m.texture for m in scene.materials], np.int64)
     mat_color = np.array([m.color for m in scene.materials], np.float32).reshape(-1, 3)
-    face_texture = mat_texture[scene.face_material] if len(scene.faces) else np.zeros(0, np.int64)
+    face_texture = mat_texture[scene.face_material]
     order = np.argsort(face_texture, kind="stable")
     faces = scene.faces[order]
     vertices = np.empty(3 * len(faces), VERTEX_DTYPE)
@@ -215,9 +217,10 @@ def expand_scene(scene: Scene) -> ExpandedMesh:
 class Renderer:
     """Renders one scene from many poses; GL objects are created once and reused for every frame.
 
-    The camera's resolution, field of view and depth range can be changed with `set_spec`, which re-creates only
-    the render targets. A renderer survives a fork: in the parent and in the child it re-uploads the scene on
-    its next use (see `gl_context`). Use as a context manager, or call `close`, to release the GL objects.
+    The camera's resolution, field of view and depth range can be changed with `set_spec`, which re-creates
+    only the render targets. A renderer survives a fork: in the parent and in the child it re-uploads the
+    scene on its next use (see `gl_context`). Use as a context manager, or call `close`, to release the GL
+    objects.
     """
 
     def __init__(self, scene: Scene, spec: CameraSpec | None = None) -> None:
@@ -229,7 +232,7 @@ class Renderer:
         self._build()
 
     def _build(self) -> None:
-        """Upload the scene and create programs, vertex arrays, textures and render targets in the live context."""
+        """Upload the scene; create programs, vertex arrays, textures and render targets in the context."""
         self._ctx = ctx = gl_context()
         mesh = expand_scene(self.scene)
         self._n_vertices = len(mesh.vertices)
@@ -243,6 +246,7 @@ class Renderer:
         self._rgb_prog["u_to_light"].value = tuple(light)
         self._rgb_prog["u_ambient"].value = AMBIENT if self.scene.lit else 1.0
         self._rgb_prog["u_diffuse"].value = DIFFUSE if self.scene.lit else 0.0
+        self._rgb_prog["u_bounce"].value = BOUNCE if self.scene.lit else 0.0
         self._rgb_prog["u_texture"].value = 0
         self._rgb_vao = ctx.vertex_array(self._rgb_prog, [(self._vbo, VERTEX_FORMAT, *VERTEX_ATTRIBUTES)])
         self._geo_vao = ctx.vertex_array(self._geo_prog, [(self._vbo, GEOMETRY_FORMAT, *GEOMETRY_ATTRIBUTES)])
@@ -297,20 +301,21 @@ class Renderer:
             self._build()
 
     def set_spec(self, spec: CameraSpec) -> None:
-        """Switch to another camera (size, field of view, height or depth range), re-creating the render targets."""
+        """Switch to another camera (size, field of view, height, depth range): new render targets."""
         self._ensure_live()
         self.spec = spec
         self._make_targets()
 
     def render(self, pose: Pose, outputs: Iterable[str] = OUTPUTS) -> Frame:
-        """Render one pose; ``outputs`` picks among ``"rgb"``, ``"depth"`` and ``"semantic"`` (instance+category)."""
+        """Render one pose; ``outputs`` picks among ``"rgb"``, ``"depth"`` and ``"semantic"`` (ids)."""
         return self.render_batch([pose], outputs)[0]
 
     def render_batch(self, poses: Sequence[Pose], outputs: Iterable[str] = OUTPUTS,
                      out: Frame | None = None) -> Frame:
         """Render many poses into arrays with a leading batch axis (``out``'s, when given, else new ones).
 
-        Images that ``outputs`` leaves out are ``None`` in a new frame and left untouched in ``out``.
+        Images that ``outputs`` leaves out are ``None`` in a new frame and left untouched in ``out``. Reuse
+        ``out`` across calls where speed matters: first-touching fresh pages can cost as much as rendering.
         """
         want = set(outputs)
         if not want or want - set(OUTPUTS):
@@ -343,14 +348,14 @@ class Renderer:
                     tex.use(0)
                     vao.render(moderngl.TRIANGLES, vertices=count, first=first)
                 fbo.read_into(frame.rgb[i], components=3, attachment=0)
-            elif self._n_vertices:
+            else:
                 vao.render(moderngl.TRIANGLES, vertices=self._n_vertices)
             if with_depth:
                 fbo.read_into(frame.depth[i], components=1, attachment=depth_at, dtype="f4")
             if with_sem:
                 fbo.read_into(frame.instance[i], components=1, attachment=inst_at, dtype="i4")
         if with_sem:
-            # Ids come from the scene's own faces, so they index the table; "clip" skips numpy's bounds buffering.
+            # Ids come from the scene's own faces, so they index the table; "clip" skips numpy's bounds copy.
             np.take(self._lut, frame.instance, out=frame.category, mode="clip")
         return frame
 
@@ -374,8 +379,8 @@ class Renderer:
             shape, dtype = expected[name]
             if a is None or a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous:
                 got = None if a is None else (a.shape, a.dtype)
-                raise RendererError(f"out.{name} must be a C-contiguous {np.dtype(dtype)} array of shape {shape}, "
-                                    f"got {got}")
+                raise RendererError(f"out.{name} must be a C-contiguous {np.dtype(dtype)} array of shape "
+                                    f"{shape}, got {got}")
 
     def close(self) -> None:
         """Release the GL objects (the shared context stays); closing twice is harmless."""
