@@ -32,16 +32,18 @@ def _house(seed: int, folder: Path, cfg: HouseConfig) -> Scene:
         return scene
 
 
-def _throughput(scene: Scene, frames: int, seed: int = 0) -> float:
+def _throughput(scene: Scene, frames: int, seed: int = 0, batch: int = 32) -> float:
     """Frames/s of RGB + depth + semantics at 320×320 from random poses inside the house's rooms."""
     rng = np.random.default_rng(seed)
     rooms = [scene.regions[i] for i in rng.integers(len(scene.regions), size=frames)]
     poses = [Pose((rng.uniform(r.bounds[0] + 0.3, r.bounds[2] - 0.3), 0.0,
                    rng.uniform(r.bounds[1] + 0.3, r.bounds[3] - 0.3)), rng.uniform(-np.pi, np.pi)) for r in rooms]
     with Renderer(scene, CameraSpec()) as renderer:
-        renderer.render_batch(poses[:5])
+        out = renderer.render_batch(poses[:batch])  # warm-up, and the buffers every batch reuses
         start = time.perf_counter()
-        renderer.render_batch(poses)
+        for i in range(0, frames, batch):
+            chunk = poses[i : i + batch]
+            renderer.render_batch(chunk, out=out[: len(chunk)])
         return frames / (time.perf_counter() - start)
 
 
