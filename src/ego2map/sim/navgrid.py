@@ -154,7 +154,7 @@ def build_navgrid(scene: Scene, config: NavGridConfig | None = None) -> NavGrid:
     cell, spacing = cfg.cell, cfg.cell / 2
     lo, hi = scene.bounds()
     origin = np.array([lo[0], lo[2]], np.float64) - cell
-    shape = (int(math.ceil((hi[2] - lo[2]) / cell)) + 3, int(math.ceil((hi[0] - lo[0]) / cell)) + 3)
+    shape = (math.ceil((hi[2] - lo[2]) / cell) + 3, math.ceil((hi[0] - lo[0]) / cell) + 3)
     flat = lambda xz: (np.floor((xz[:, 1] - origin[1]) / cell).astype(np.int64) * shape[1]  # noqa: E731
                        + np.floor((xz[:, 0] - origin[0]) / cell).astype(np.int64))
     walk_ny = math.cos(math.radians(cfg.max_slope_deg))

@@ -254,8 +254,9 @@ class PathFinder:
 
     def _gradient(self, field: np.ndarray, xz: np.ndarray) -> np.ndarray:
         h = 0.5 * self.grid.cell
-        dx = self._field_at(field, xz + [h, 0]) - self._field_at(field, xz - [h, 0])
-        dz = self._field_at(field, xz + [0, h]) - self._field_at(field, xz - [0, h])
+        ex, ez = np.array([h, 0.0]), np.array([0.0, h])
+        dx = self._field_at(field, xz + ex) - self._field_at(field, xz - ex)
+        dz = self._field_at(field, xz + ez) - self._field_at(field, xz - ez)
         return np.array([dx, dz]) / (2 * h)
 
     def segment_clear(self, a_xz: np.ndarray, b_xz: np.ndarray) -> bool:
