@@ -112,6 +112,8 @@ def _surface_points(vertices: np.ndarray, faces: np.ndarray, spacing: float, chu
     norm = np.linalg.norm(n, axis=1)
     keep = norm > 1e-12
     tri, ny, area = tri[keep], n[keep, 1] / norm[keep], norm[keep] / 2
+    if len(tri) == 0:
+        return
     # Rotate each triangle's corners so that edge a->b is its longest.
     lengths = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2)  # edges 0->1, 1->2, 2->0
     first = np.argmax(lengths, axis=1)
