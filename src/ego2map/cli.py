@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -59,6 +61,59 @@ def cmd_scene_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rank_from_env() -> tuple[int, int]:
+    """(rank, world size) from SLURM array jobs, SLURM tasks or torchrun; (0, 1) when none is set."""
+    for rank_var, size_var in (("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT"), ("SLURM_PROCID", "SLURM_NTASKS"),
+                               ("RANK", "WORLD_SIZE")):
+        if rank_var in os.environ and size_var in os.environ:
+            return int(os.environ[rank_var]), int(os.environ[size_var])
+    return 0, 1
+
+
+def cmd_data_generate(args: argparse.Namespace) -> int:
+    from ego2map.config import load_config
+    from ego2map.dataset.config import DataConfig
+    from ego2map.dataset.pipeline import generate
+    from ego2map.scenes.specs import parse_scenes
+
+    cfg = load_config(DataConfig, args.config, args.set or [])
+    train, val = parse_scenes(args.scenes), parse_scenes(args.val_scenes or [])
+    env_rank, env_size = _rank_from_env()
+    rank = env_rank if args.rank is None else args.rank
+    world = env_size if args.world_size is None else args.world_size
+    manifest = generate(Path(args.out), train, val, cfg, workers=args.workers, rank=rank, world_size=world,
+                        progress=not args.no_progress)
+    if manifest is None:
+        print(f"rank {rank}/{world} done; the shards are assembled by the rank that finishes last")
+        return 0
+    for split, info in manifest["splits"].items():
+        print(f"{split}: {info['samples']} samples in {len(info['shards'])} shards from "
+              f"{info['scenes_used']}/{len(info['scenes'])} scenes")
+    if manifest["skipped"]:
+        print(f"warning: {len(manifest['skipped'])} scenes skipped: {manifest['skipped'][0]}"
+              + (" …" if len(manifest["skipped"]) > 1 else ""))
+    return 0
+
+
+def cmd_data_stats(args: argparse.Namespace) -> int:
+    from ego2map.dataset.inspect import plot_statistics, statistics
+
+    out = Path(args.out or Path(args.data) / "stats.png")
+    summary = plot_statistics(statistics(args.data, args.split), out, f"{args.data} ({args.split})")
+    print(json.dumps(summary))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_data_show(args: argparse.Namespace) -> int:
+    from ego2map.dataset.inspect import plot_samples
+
+    out = Path(args.out or Path(args.data) / "samples.png")
+    n = plot_samples(args.data, out, args.n, args.split)
+    print(f"wrote {out} ({n} samples)")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ego2map.demo import run_demo
 
@@ -88,6 +143,32 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--views", type=int, default=4, help="how many rooms to render views from")
     show.add_argument("--width", type=int, default=320, help="square view size in pixels")
     show.set_defaults(func=cmd_scene_show)
+
+    data = sub.add_parser("data", help="the Ego²-Map pre-training set").add_subparsers(dest="data_cmd",
+                                                                                       required=True)
+    dgen = data.add_parser("generate", help="generate WebDataset shards from scenes (resumable, parallel)")
+    dgen.add_argument("--scenes", nargs="+", required=True, help="train scenes: procedural:0-199 or scene folders")
+    dgen.add_argument("--val-scenes", nargs="+", help="validation scenes (never shared with train)")
+    dgen.add_argument("--out", required=True, help="output folder for shards, parts and manifest.json")
+    dgen.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
+    dgen.add_argument("--rank", type=int, help="this machine's share (default: SLURM or torchrun variables, else 0)")
+    dgen.add_argument("--world-size", type=int, help="how many machines or array jobs share the run")
+    dgen.add_argument("--config", help="YAML file of DataConfig fields")
+    dgen.add_argument("--set", action="append", metavar="KEY=VALUE",
+                      help="override a field, e.g. paths.max_actions=100")
+    dgen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    dgen.set_defaults(func=cmd_data_generate)
+    dstats = data.add_parser("stats", help="the paper's Figure 5: angular offsets, explorable distance, path length")
+    dstats.add_argument("data", help="dataset folder")
+    dstats.add_argument("--out", help="PNG to write (default DATA/stats.png)")
+    dstats.add_argument("--split", default="train")
+    dstats.set_defaults(func=cmd_data_stats)
+    dshow = data.add_parser("show", help="views and maps of a few samples, as a PNG")
+    dshow.add_argument("data", help="dataset folder")
+    dshow.add_argument("--n", type=int, default=8, help="how many samples")
+    dshow.add_argument("--out", help="PNG to write (default DATA/samples.png)")
+    dshow.add_argument("--split", default="train")
+    dshow.set_defaults(func=cmd_data_show)
 
     demo = sub.add_parser("demo", help="the end-to-end demo on built-in procedural houses")
     demo.add_argument("--out", default="runs/demo", help="folder for the demo's outputs and report")
