@@ -2,22 +2,15 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from ego2map.sim.agent import Agent
+from ego2map.sim.agent import Agent, wrap_angle
 from ego2map.sim.pathfinder import PathFinder
 
 
-def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
-    """Wrap into [−π, π)."""
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
-
-
 def angular_offset(theta0: float, theta1: float) -> float:
-    """``wrap(θ1 − θ0)``: positive when view 1 is reached from view 0 by turning left."""
-    return float(wrap_angle(theta1 - theta0))
+    """``wrap(θ1 − θ0)`` into [−π, π): positive when view 1 is reached from view 0 by turning left."""
+    return wrap_angle(theta1 - theta0)
 
 
 def explorable_distance(pathfinder: PathFinder, position: np.ndarray, heading: float, step: float = 0.10,
@@ -30,6 +23,6 @@ def explorable_distance(pathfinder: PathFinder, position: np.ndarray, heading: f
         agent.move_forward(min(step, max_distance - commanded))
         commanded += step
         if agent.previous_step_collided:
-            break
-    walked = float(np.linalg.norm(agent.position[[0, 2]] - np.asarray(position, np.float64)[[0, 2]]))
-    return float(np.clip(walked, min_distance, max_distance))
+            walked = float(np.linalg.norm(agent.position[[0, 2]] - np.asarray(position, np.float64)[[0, 2]]))
+            return float(np.clip(walked, min_distance, max_distance))
+    return max_distance
