@@ -138,5 +138,6 @@ def assemble(out: Path, tasks: list[Task], cfg: DataConfig) -> dict:
             "scenes": [t.ref.scene_id for t in split_tasks], "shards": shards, "shard_counts": counts,
             "samples": sum(counts), "scenes_used": sum(1 for r in records if r["samples"]),
         }
-    atomic_write(out / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True).encode())
-    return manifest
+    text = json.dumps(manifest, indent=1, sort_keys=True)
+    atomic_write(out / "manifest.json", text.encode())
+    return json.loads(text)

@@ -109,7 +109,9 @@ class SceneSampler:
 
     def _geodesics_from(self, src: int) -> np.ndarray:
         # Measured towards the source, so that one cached distance field (the source's) serves them all.
-        return np.array([self.pathfinder.geodesic_distance(v, self.viewpoints[src]) for v in self.viewpoints])
+        geo = self.pathfinder.geodesic_distances(self.viewpoints, self.viewpoints[src])
+        geo[src] = 0.0
+        return geo
 
     def samples(self) -> Iterator[tuple[str, dict[str, bytes]]]:
         """(key, {field: bytes}) of every sample of the scene, in a fixed order."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -88,17 +89,26 @@ class NavGrid:
 
     def clearance_at(self, xz: np.ndarray) -> np.ndarray:
         """Bilinear interpolation of the clearance field at world points (…, 2); 0 off the grid."""
-        xz = np.asarray(xz, np.float64)
-        f = (xz[..., ::-1] - self.origin[::-1]) / self.cell - 0.5
-        r0, c0 = np.floor(f[..., 0]).astype(np.int64), np.floor(f[..., 1]).astype(np.int64)
-        fr, fc = f[..., 0] - r0, f[..., 1] - c0
-        out = np.zeros(np.broadcast(fr).shape)
-        h, w = self.shape
-        for dr, dc, wgt in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
-            r, c = r0 + dr, c0 + dc
-            ok = (r >= 0) & (c >= 0) & (r < h) & (c < w)
-            out = out + np.where(ok, self.clearance[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)], 0.0) * wgt
-        return out
+        return self.interpolate(self._padded_clearance, xz)
+
+    @cached_property
+    def _padded_clearance(self) -> np.ndarray:
+        return np.pad(self.clearance, 1)
+
+    def interpolate(self, padded: np.ndarray, xz: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation at world points (…, 2) of a per-cell field padded by one cell of zeros."""
+        f = (np.asarray(xz, np.float64)[..., ::-1] - self.origin[::-1]) / self.cell + 0.5  # +1 pad −0.5 centre
+        i = np.floor(f)
+        t = f - i
+        i = i.astype(np.int64)
+        h, w = padded.shape
+        outside = (i[..., 0] < 0) | (i[..., 1] < 0) | (i[..., 0] >= h - 1) | (i[..., 1] >= w - 1)
+        r = np.where(outside, 0, i[..., 0])
+        c = np.where(outside, 0, i[..., 1])
+        tr, tc = t[..., 0], t[..., 1]
+        top = padded[r, c] * (1 - tc) + padded[r, c + 1] * tc
+        bottom = padded[r + 1, c] * (1 - tc) + padded[r + 1, c + 1] * tc
+        return np.where(outside, 0.0, top * (1 - tr) + bottom * tr)
 
 
 def _surface_points(vertices: np.ndarray, faces: np.ndarray, spacing: float, chunk: int = 2_000_000):

@@ -162,15 +162,16 @@ class PathFinder:
         rc = self.grid.to_cell(goal[[0, 2]])
         rc = self._snap_cell(goal) if not self.grid.navigable[rc[0], rc[1]] else rc
         key = (int(rc[0]), int(rc[1]), round(float(goal[0]), 4), round(float(goal[2]), 4))
-        field = self._fields.get(key)
-        if field is None:
-            field = self._fast_march(goal[[0, 2]], rc)
-            self._fields[key] = field
+        padded = self._fields.get(key)
+        if padded is None:
+            # Padded by one unreachable cell, so interpolation needs no bounds checks.
+            padded = np.pad(self._fast_march(goal[[0, 2]], rc), 1, constant_values=np.inf)
+            self._fields[key] = padded
             if len(self._fields) > FIELD_CACHE:
                 self._fields.popitem(last=False)
         else:
             self._fields.move_to_end(key)
-        return field, goal
+        return padded[1:-1, 1:-1], goal
 
     def _fast_march(self, goal_xz: np.ndarray, goal_rc: np.ndarray) -> np.ndarray:
         g = self.grid
@@ -191,25 +192,34 @@ class PathFinder:
         field[near] = euclid[near]
         return field
 
-    def _field_at(self, field: np.ndarray, xz: np.ndarray) -> float:
-        """Bilinear interpolation of ``field`` at a world point over the finite (reachable) neighbours."""
+    def _field_at(self, field: np.ndarray, xz: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation of ``field`` at world points (N, 2) over their finite (reachable) neighbours.
+
+        A point with no reachable cell centre around it (at the rim of the navigable space) takes the nearest
+        reachable cell's value plus the straight distance to it.
+        """
         g = self.grid
-        f = (xz[::-1] - g.origin[::-1]) / g.cell - 0.5
-        r0, c0 = int(np.floor(f[0])), int(np.floor(f[1]))
-        fr, fc = f[0] - r0, f[1] - c0
-        total, weight = 0.0, 0.0
-        for dr, dc, w in ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc)):
-            r, c = r0 + dr, c0 + dc
-            if 0 <= r < g.shape[0] and 0 <= c < g.shape[1] and np.isfinite(field[r, c]):
-                total += w * field[r, c]
-                weight += w
-        if weight > 1e-6:
-            return total / weight
-        # Off every reachable centre (a point at the rim of the navigable space): walk to the nearest one.
-        rc = self._snap_cell(np.array([xz[0], 0.0, xz[1]]))
-        if rc is None or not np.isfinite(field[rc[0], rc[1]]):
-            return float("inf")
-        return float(field[rc[0], rc[1]] + np.linalg.norm(g.cell_centre(rc) - xz))
+        xz = np.atleast_2d(np.asarray(xz, np.float64))
+        f = (xz[:, ::-1] - g.origin[::-1]) / g.cell - 0.5
+        i = np.floor(f).astype(np.int64)
+        t = f - i
+        h, w = g.shape
+        total = np.zeros(len(xz))
+        weight = np.zeros(len(xz))
+        for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+            r, c = i[:, 0] + dr, i[:, 1] + dc
+            wgt = (t[:, 0] if dr else 1 - t[:, 0]) * (t[:, 1] if dc else 1 - t[:, 1])
+            ok = (r >= 0) & (c >= 0) & (r < h) & (c < w)
+            v = np.where(ok, field[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)], np.inf)
+            finite = np.isfinite(v)
+            total += np.where(finite, wgt * np.where(finite, v, 0.0), 0.0)
+            weight += np.where(finite, wgt, 0.0)
+        out = np.divide(total, weight, out=np.full(len(xz), np.inf), where=weight > 1e-6)
+        for k in np.flatnonzero(weight <= 1e-6):
+            rc = self._snap_cell(np.array([xz[k, 0], 0.0, xz[k, 1]]))
+            if rc is not None and np.isfinite(field[rc[0], rc[1]]):
+                out[k] = field[rc[0], rc[1]] + np.linalg.norm(g.cell_centre(rc) - xz[k])
+        return out
 
     def geodesic_distance(self, a, b) -> float:
         """Shortest walkable distance from ``a`` to ``b`` (both snapped); ``inf`` when they are not connected."""
@@ -222,7 +232,12 @@ class PathFinder:
             return float("inf")
         if np.linalg.norm(start[[0, 2]] - goal[[0, 2]]) < 1e-9:
             return 0.0
-        return float(self._field_at(field, start[[0, 2]]))
+        return float(self._field_at(field, start[[0, 2]])[0])
+
+    def geodesic_distances(self, points: np.ndarray, goal) -> np.ndarray:
+        """`geodesic_distance` from each of (N, 3) navigable ``points`` to one goal, at once (no snapping)."""
+        field, _ = self.distance_field(goal)
+        return self._field_at(field, np.asarray(points, np.float64)[:, [0, 2]])
 
     def find_path(self, a, b) -> tuple[list[np.ndarray], float]:
         """(points, geodesic distance) of the shortest path from ``a`` to ``b``; ([], inf) when unreachable.
@@ -255,9 +270,8 @@ class PathFinder:
     def _gradient(self, field: np.ndarray, xz: np.ndarray) -> np.ndarray:
         h = 0.5 * self.grid.cell
         ex, ez = np.array([h, 0.0]), np.array([0.0, h])
-        dx = self._field_at(field, xz + ex) - self._field_at(field, xz - ex)
-        dz = self._field_at(field, xz + ez) - self._field_at(field, xz - ez)
-        return np.array([dx, dz]) / (2 * h)
+        v = self._field_at(field, np.stack([xz + ex, xz - ex, xz + ez, xz - ez]))
+        return np.array([v[0] - v[1], v[2] - v[3]]) / (2 * h)
 
     def segment_clear(self, a_xz: np.ndarray, b_xz: np.ndarray) -> bool:
         """Whether the straight segment between two (x, z) points stays in navigable space."""
