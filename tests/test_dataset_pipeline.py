@@ -49,7 +49,7 @@ def test_samples_follow_the_rules(dataset):
     out, _ = dataset
     cfg = _cfg()
     finders = {}
-    for key, members in iter_samples(out, "train"):
+    for _, members in iter_samples(out, "train"):
         assert sorted(members) == sorted(FIELDS)
         s = decode_sample(members)
         meta = s["meta"]
