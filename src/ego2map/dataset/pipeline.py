@@ -49,6 +49,7 @@ def run_task(out: Path, task: Task, cfg: DataConfig) -> dict:
         sampler = SceneSampler(task.ref.load(cfg.house), cfg)
         record["samples"] = write_tar(tar_path, sampler.samples())
         record["viewpoints"] = len(sampler.viewpoints)
+        record["stage_seconds"] = {k: round(v, 3) for k, v in sampler.timings.items()}
     except SceneSkipped as exc:
         record["samples"], record["skipped"] = 0, str(exc)
     except Ego2MapError as exc:

@@ -9,7 +9,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +27,8 @@ from ego2map.sim.camera import Pose
 from ego2map.sim.follower import ShortestPathFollower
 from ego2map.sim.pathfinder import PathFinder
 from ego2map.sim.renderer import Renderer
+
+STAGES = ("viewpoints", "paths", "views", "map", "encode")
 
 
 class SceneSkipped(Exception):
@@ -52,9 +56,11 @@ class SceneSampler:
 
     def __init__(self, scene: Scene, cfg: DataConfig) -> None:
         self.scene, self.cfg = scene, cfg
+        self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
         self.rng = scene_rng(cfg.seed, scene.scene_id)
-        self.pathfinder = PathFinder.from_scene(scene, cfg.nav)
-        self.viewpoints = sample_viewpoints(self.pathfinder, self.rng, cfg.viewpoints)
+        with self._timed("viewpoints"):
+            self.pathfinder = PathFinder.from_scene(scene, cfg.nav)
+            self.viewpoints = sample_viewpoints(self.pathfinder, self.rng, cfg.viewpoints)
         if len(self.viewpoints) < 2:
             raise SceneSkipped(f"scene {scene.scene_id}: fewer than 2 viewpoints (navigable area "
                                f"{self.pathfinder.navigable_area():.1f} m²)")
@@ -64,6 +70,14 @@ class SceneSampler:
         p = cfg.paths
         self.follower = ShortestPathFollower(self.pathfinder, goal_radius=p.goal_radius, step=p.step,
                                              turn_angle=p.turn)
+
+    @contextmanager
+    def _timed(self, stage: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[stage] += time.perf_counter() - start
 
     def pose(self, view: tuple[int, int]) -> Pose:
         v, k = view
@@ -116,7 +130,8 @@ class SceneSampler:
     def samples(self) -> Iterator[tuple[str, dict[str, bytes]]]:
         """(key, {field: bytes}) of every sample of the scene, in a fixed order."""
         cfg = self.cfg
-        triplets = self.triplets()
+        with self._timed("paths"):
+            triplets = self.triplets()
         pairs = [(v, k) for v in range(len(self.viewpoints)) for k in range(0, cfg.views_per_viewpoint, 2)]
         pairs = [pairs[i] for i in self.rng.permutation(len(pairs))]
         if not triplets:
@@ -126,23 +141,29 @@ class SceneSampler:
         with Renderer(self.scene, view_cam) as views, Renderer(self.scene, map_cam) as maps:
             for index, (trip, (pv, pk)) in enumerate(zip(triplets, pairs)):
                 roles = {"src": trip.source, "tgt": trip.target, "ang0": (pv, pk), "ang1": (pv, pk + 1)}
-                frames = views.render_batch([self.pose(v) for v in roles.values()], outputs=("rgb", "depth"))
-                members = {}
-                for i, role in enumerate(roles):
-                    members[f"{role}.rgb.jpg"] = encode_rgb(frames.rgb[i], cfg.jpeg_quality)
-                    members[f"{role}.depth.png"] = encode_depth(frames.depth[i])
-                end = trip.poses[-1]
-                look_around = [Pose(end.position, end.heading + 2 * math.pi * t / turns) for t in range(1, turns)]
-                map_poses = trip.poses + look_around
-                seen = maps.render_batch(map_poses, outputs=("depth", "semantic"))
-                builder = MapBuilder(trip.poses[0], cfg.map)
-                for i, pose in enumerate(map_poses):
-                    builder.add_view(pose, seen.depth[i], seen.category[i], map_cam)
-                positions = np.array([p.position for p in trip.poses])
-                builder.add_walked(positions)
-                members["map.labels.png"] = encode_labels(builder.labels())
-                path_rc = builder.frame.to_grid(positions[:, [0, 2]])
-                members["meta.json"] = self._meta(roles, trip, path_rc).encode()
+                with self._timed("views"):
+                    frames = views.render_batch([self.pose(v) for v in roles.values()], outputs=("rgb", "depth"))
+                    for v in roles.values():
+                        self.explorable(v)
+                with self._timed("map"):
+                    end = trip.poses[-1]
+                    look_around = [Pose(end.position, end.heading + 2 * math.pi * t / turns) for t in range(1, turns)]
+                    map_poses = trip.poses + look_around
+                    seen = maps.render_batch(map_poses, outputs=("depth", "semantic"))
+                    builder = MapBuilder(trip.poses[0], cfg.map)
+                    for i, pose in enumerate(map_poses):
+                        builder.add_view(pose, seen.depth[i], seen.category[i], map_cam)
+                    positions = np.array([p.position for p in trip.poses])
+                    builder.add_walked(positions)
+                    labels = builder.labels()
+                with self._timed("encode"):
+                    members = {}
+                    for i, role in enumerate(roles):
+                        members[f"{role}.rgb.jpg"] = encode_rgb(frames.rgb[i], cfg.jpeg_quality)
+                        members[f"{role}.depth.png"] = encode_depth(frames.depth[i])
+                    members["map.labels.png"] = encode_labels(labels)
+                    path_rc = builder.frame.to_grid(positions[:, [0, 2]])
+                    members["meta.json"] = self._meta(roles, trip, path_rc).encode()
                 yield f"{self.scene.scene_id}_{index:05d}", members
 
     def _meta(self, roles: dict, trip: Triplet, path_rc: np.ndarray) -> str:
