@@ -141,3 +141,12 @@ def test_stats_and_show(dataset, tmp_path, capsys):
     assert summary["samples"] > 5 and 0.5 <= summary["explorable_mean"] <= 5.0
     assert main(["data", "show", str(out), "--n", "3", "--out", str(tmp_path / "samples.png")]) == 0
     assert (tmp_path / "stats.png").stat().st_size > 10_000 and (tmp_path / "samples.png").stat().st_size > 10_000
+
+
+def test_ray_distributor_gives_the_same_bytes(dataset, tmp_path):
+    # On a local Ray instance of two CPUs (the dev extras install Ray).
+    out, _ = dataset
+    generate(tmp_path, parse_scenes("procedural:0-2"), parse_scenes("procedural:100"), _cfg(), workers=2,
+             progress=False, distributor="ray")
+    for name in [p.name for p in out.glob("*.tar")] + ["manifest.json"]:
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name

@@ -82,7 +82,7 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
     rank = env_rank if args.rank is None else args.rank
     world = env_size if args.world_size is None else args.world_size
     manifest = generate(Path(args.out), train, val, cfg, workers=args.workers, rank=rank, world_size=world,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, distributor=args.distributor, ray_address=args.ray_address)
     if manifest is None:
         print(f"rank {rank}/{world} done; the shards are assembled by the rank that finishes last")
         return 0
@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     dgen.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
     dgen.add_argument("--rank", type=int, help="this machine's share (default: SLURM or torchrun variables, else 0)")
     dgen.add_argument("--world-size", type=int, help="how many machines or array jobs share the run")
+    dgen.add_argument("--distributor", choices=("local", "ray"), default="local",
+                      help="local worker processes, or a Ray cluster (pip install 'ego2map[ray]')")
+    dgen.add_argument("--ray-address", help="address of a running Ray cluster (default: start a local one)")
     dgen.add_argument("--config", help="YAML file of DataConfig fields")
     dgen.add_argument("--set", action="append", metavar="KEY=VALUE",
                       help="override a field, e.g. paths.max_actions=100")

@@ -3,8 +3,8 @@
 Each scene is one task whose samples go to ``parts/<split>/<scene>.tar`` (written atomically, with a
 ``.json`` record beside it); a task with a record is done and is skipped on resume. Tasks are split over
 worker processes on one machine and over machines by ``rank``/``world_size`` (every rank sees the same task
-list and takes every world_size-th task). Whoever finds every part present assembles the shards, in task
-order, so the bytes never depend on how many workers or machines made them.
+list and takes every world_size-th task), or handed to a Ray cluster. Whoever finds every part present
+assembles the shards, in task order, so the bytes never depend on how many workers or machines made them.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import json
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,9 +82,48 @@ def _check_config(out: Path, cfg: DataConfig) -> None:
         atomic_write(path, json.dumps(mine, indent=1, sort_keys=True).encode())
 
 
+def _records_ray(args: list[tuple[Path, Task, DataConfig]], address: str | None, workers: int) -> Iterator[dict]:
+    """Run the tasks as Ray tasks (one CPU each) on the cluster at ``address`` (a local one when None).
+
+    The output folder must be one that every Ray node can write (a shared file system), as for img2dataset.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--distributor ray needs Ray: pip install 'ego2map[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=False, runtime_env={"env_vars": {"LP_NUM_THREADS": "1"}})
+    try:
+        remote = ray.remote(num_cpus=1)(run_task)
+        pending = [remote.remote(*a) for a in args]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _records_local(args: list[tuple[Path, Task, DataConfig]], workers: int) -> Iterator[dict]:
+    if workers > 1 and len(args) > 1:
+        with mp.get_context("fork").Pool(workers, initializer=_worker_init) as pool:
+            yield from pool.imap_unordered(_run_star, args)
+    else:
+        yield from map(_run_star, args)
+
+
 def generate(out: Path, train: list[SceneRef], val: list[SceneRef], cfg: DataConfig, workers: int = 1,
-             rank: int = 0, world_size: int = 1, progress: bool = True) -> dict | None:
-    """Generate this rank's share of the tasks; assemble and return the manifest once every task is done."""
+             rank: int = 0, world_size: int = 1, progress: bool = True, distributor: str = "local",
+             ray_address: str | None = None) -> dict | None:
+    """Generate this rank's share of the tasks; assemble and return the manifest once every task is done.
+
+    ``distributor`` is ``local`` (``workers`` processes on this machine) or ``ray`` (the Ray cluster at
+    ``ray_address``, or a local Ray instance of ``workers`` CPUs).
+    """
+    if distributor not in ("local", "ray"):
+        raise ConfigError(f"unknown distributor {distributor!r}; use local or ray")
     if set(r.scene_id for r in train) & set(r.scene_id for r in val):
         raise ConfigError("a scene is in both the train and the val split; splits must not share scenes")
     if not 0 <= rank < world_size:
@@ -95,17 +135,11 @@ def generate(out: Path, train: list[SceneRef], val: list[SceneRef], cfg: DataCon
     bar = tqdm(total=len(mine), desc=f"scenes (rank {rank}/{world_size})", unit="scene", disable=not progress)
     start, samples = time.perf_counter(), 0
     args = [(out, t, cfg) for t in mine]
-    if workers > 1 and len(mine) > 1:
-        with mp.get_context("fork").Pool(workers, initializer=_worker_init) as pool:
-            for record in pool.imap_unordered(_run_star, args):
-                samples += record["samples"]
-                bar.update()
-                bar.set_postfix(samples=samples, per_s=f"{samples / (time.perf_counter() - start):.2f}")
-    else:
-        for a in args:
-            samples += _run_star(a)["samples"]
-            bar.update()
-            bar.set_postfix(samples=samples, per_s=f"{samples / (time.perf_counter() - start):.2f}")
+    records = _records_ray(args, ray_address, workers) if distributor == "ray" else _records_local(args, workers)
+    for record in records:
+        samples += record["samples"]
+        bar.update()
+        bar.set_postfix(samples=samples, per_s=f"{samples / (time.perf_counter() - start):.2f}")
     bar.close()
     if all(_part(out, t)[1].is_file() for t in tasks):
         return assemble(out, tasks, cfg)
