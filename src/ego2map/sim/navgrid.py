@@ -190,9 +190,11 @@ def build_navgrid(scene: Scene, config: NavGridConfig | None = None) -> NavGrid:
     obstacle_xz = []
     for pts, ny, _ in _surface_points(scene.vertices, scene.faces, spacing):
         idx = flat(pts[:, [0, 2]])
-        base = floor[idx]
+        # Heights count from the cell's floor; in a cell without one (a wall standing where the floor stops),
+        # from the level, so that the wall's face still bounds the floor next to it.
+        base = np.where(has_floor[idx], floor[idx], level)
         rel = pts[:, 1] - base
-        above = has_floor[idx] & (rel > cfg.max_climb)
+        above = rel > cfg.max_climb
         band = above & (rel <= cfg.height)
         if band.any():
             obstacle_xz.append(np.unique(np.round(pts[band][:, [0, 2]] / 0.005).astype(np.int64), axis=0))
@@ -209,8 +211,10 @@ def build_navgrid(scene: Scene, config: NavGridConfig | None = None) -> NavGrid:
     floor = floor.reshape(shape)
     has_floor = has_floor.reshape(shape)
     blocked = ~has_floor | first_up.reshape(shape)
-    # A cell at the top of a drop deeper than the climb (or at the edge of the floor) is a ledge.
-    padded = np.pad(np.where(has_floor, floor, -1e9), 1, constant_values=-1e9)
+    # A cell at the top of a drop deeper than the climb to a lower floor is a ledge. A cell without floor is no
+    # drop: it is blocked itself, and its centre bounds the agent (scans' floors stop at the wall face, where
+    # the wall's own points bound it to the centimetre; at a hole the edge is half a cell generous).
+    padded = np.pad(np.where(has_floor, floor, np.inf), 1, constant_values=np.inf)
     for dr, dc in ((0, 1), (2, 1), (1, 0), (1, 2)):
         neighbour = padded[dr : dr + shape[0], dc : dc + shape[1]]
         blocked |= has_floor & (floor - neighbour > cfg.max_climb)

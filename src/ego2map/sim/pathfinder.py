@@ -178,8 +178,10 @@ class PathFinder:
         rows, cols = np.indices(g.shape)
         centres = np.stack([cols + 0.5, rows + 0.5], axis=-1) * g.cell + g.origin
         euclid = np.linalg.norm(centres - goal_xz, axis=-1)
-        # The front starts on a small circle around the goal, so the field is accurate below a cell.
-        r0 = 0.75 * g.cell
+        # The front starts on a circle of two cells around the goal (a navigable goal sees all of it): small
+        # enough to be straight-line inside, large enough for the grid to resolve its curvature (measured:
+        # about 1 % error in open space from 0.5 m on, against 3 % with a circle under a cell).
+        r0 = 2 * g.cell
         phi = np.ma.MaskedArray(euclid - r0, mask=~g.navigable)
         island = g.islands == g.islands[goal_rc[0], goal_rc[1]]
         try:
@@ -236,8 +238,13 @@ class PathFinder:
 
     def geodesic_distances(self, points: np.ndarray, goal) -> np.ndarray:
         """`geodesic_distance` from each of (N, 3) navigable ``points`` to one goal, at once (no snapping)."""
-        field, _ = self.distance_field(goal)
-        return self._field_at(field, np.asarray(points, np.float64)[:, [0, 2]])
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        field, snapped = self.distance_field(goal)
+        out = self._field_at(field, points[:, [0, 2]])
+        at_goal = np.minimum(np.abs(points - np.asarray(goal, np.float64)).max(axis=1),
+                             np.abs(points[:, [0, 2]] - snapped[[0, 2]]).max(axis=1)) < 1e-9
+        out[at_goal] = 0.0
+        return out
 
     def find_path(self, a, b) -> tuple[list[np.ndarray], float]:
         """(points, geodesic distance) of the shortest path from ``a`` to ``b``; ([], inf) when unreachable.
