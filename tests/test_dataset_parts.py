@@ -55,7 +55,8 @@ def _sofa_room(behind_wall: bool = False):
     return b.build([])
 
 
-def _observe(scene, builder, poses, cam=CameraSpec(width=96, height=96)):
+def _observe(scene, builder, poses):
+    cam = CameraSpec(width=96, height=96)
     with Renderer(scene, cam) as r:
         frames = r.render_batch(poses, outputs=("depth", "semantic"))
     for i, p in enumerate(poses):

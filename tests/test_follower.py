@@ -92,7 +92,8 @@ def test_batched_geodesics_match_single_queries(houses):
     goal = pf.sample_navigable_point(rng, pf.largest_island())
     points = np.array([*(pf.sample_navigable_point(rng) for _ in range(300)), goal])
     expected = np.array([pf.geodesic_distance(p, goal) for p in points])
-    assert np.array_equal(pf.geodesic_distances(points, goal), expected)  # the same numbers, inf on other islands included
+    # The same numbers, inf on other islands included.
+    assert np.array_equal(pf.geodesic_distances(points, goal), expected)
     assert np.isinf(expected).any() and (expected == 0).any()
 
 
