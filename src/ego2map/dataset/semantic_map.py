@@ -21,7 +21,8 @@ UNEXPLORED, FREE, OBSTACLE = 0, 1, 2
 FIRST_CLASS = 3
 N_CODES = FIRST_CLASS + len(SMNET_PALETTE)
 _FLOOR = mpcat40_id("floor")
-_IGNORED = {mpcat40_id("ceiling"), mpcat40_id("void"), mpcat40_id("unlabeled")}
+_IGNORED_MASK = np.zeros(len(MPCAT40_TO_SMNET), bool)
+_IGNORED_MASK[[mpcat40_id("ceiling"), mpcat40_id("void"), mpcat40_id("unlabeled")]] = True
 
 
 @dataclass(frozen=True)
@@ -72,16 +73,18 @@ def lift_depth(depth: np.ndarray, pose: Pose, camera: CameraSpec) -> tuple[np.nd
     """World points (N, 3) of the pixels of a z-depth image that hit a surface within range, and their mask."""
     h, w = depth.shape
     f = camera.focal_px
-    u = (np.arange(w) + 0.5 - w / 2) / f
-    v = (np.arange(h) + 0.5 - h / 2) / f
     valid = depth < camera.max_depth - 1e-3
-    d = depth[valid]
     rows, cols = np.nonzero(valid)
+    d = depth[valid]
     # Camera frame: x right, y up, looking along −z; then rotate by the heading about +y.
-    xc, yc, zc = u[cols] * d, -v[rows] * d, -d
+    xc = (cols + (0.5 - w / 2)) * (d / f)
+    yc = (rows + (0.5 - h / 2)) * (-d / f)
     c, s = math.cos(pose.heading), math.sin(pose.heading)
     eye = camera_position(pose, camera)
-    world = np.stack([c * xc + s * zc + eye[0], yc + eye[1], -s * xc + c * zc + eye[2]], axis=1)
+    world = np.empty((len(d), 3))
+    world[:, 0] = c * xc - s * d + eye[0]
+    world[:, 1] = yc + eye[1]
+    world[:, 2] = -s * xc - c * d + eye[2]
     return world, valid
 
 
@@ -92,7 +95,7 @@ class MapBuilder:
         self.spec = spec or MapSpec()
         self.frame = MapFrame(source, self.spec)
         self.floor_y = float(source.position[1])
-        self._votes = np.zeros((self.spec.size * self.spec.size, N_CODES), np.int32)
+        self._votes: list[np.ndarray] = []  # per frame: cell index × N_CODES + code of every kept pixel
         self._walked: list[np.ndarray] = []
 
     def add_view(self, pose: Pose, depth: np.ndarray, category: np.ndarray, camera: CameraSpec) -> None:
@@ -100,15 +103,14 @@ class MapBuilder:
         world, valid = lift_depth(depth, pose, camera)
         cats = category[valid]
         rel_y = world[:, 1] - self.floor_y
-        keep = (rel_y <= self.spec.agent_height) & ~np.isin(cats, list(_IGNORED))
+        keep = (rel_y <= self.spec.agent_height) & ~_IGNORED_MASK[np.clip(cats, 0, len(_IGNORED_MASK) - 1)]
         world, cats, rel_y = world[keep], cats[keep], rel_y[keep]
         is_floor = (rel_y < self.spec.floor_band) | (cats == _FLOOR)
         codes = np.where(is_floor, FREE, _CODE_OF_CATEGORY[np.clip(cats, 0, len(_CODE_OF_CATEGORY) - 1)])
         rc = np.floor(self.frame.to_grid(world[:, [0, 2]])).astype(np.int64)
         n = self.spec.size
-        inside = (rc[:, 0] >= 0) & (rc[:, 1] >= 0) & (rc[:, 0] < n) & (rc[:, 1] < n)
-        flat = rc[inside, 0] * n + rc[inside, 1]
-        np.add.at(self._votes, (flat, codes[inside]), 1)
+        inside = ((rc >= 0) & (rc < n)).all(axis=1)
+        self._votes.append((rc[inside, 0] * n + rc[inside, 1]) * N_CODES + codes[inside])
 
     def add_walked(self, positions: np.ndarray) -> None:
         """Mark the cells the agent stood on (its feet positions, (N, 3)) as free floor."""
@@ -117,14 +119,15 @@ class MapBuilder:
     def labels(self) -> np.ndarray:
         """The (size, size) uint8 label grid: the most-seen class where any class was seen, else obstacle,
         else free floor, else unexplored."""
-        votes = self._votes
+        n = self.spec.size
+        flat = np.concatenate(self._votes) if self._votes else np.zeros(0, np.int64)
+        votes = np.bincount(flat, minlength=n * n * N_CODES).reshape(n * n, N_CODES)
         classes = votes[:, FIRST_CLASS:]
         out = np.where(classes.max(axis=1) > 0, classes.argmax(axis=1) + FIRST_CLASS,
                        np.where(votes[:, OBSTACLE] > 0, OBSTACLE, np.where(votes[:, FREE] > 0, FREE, UNEXPLORED)))
-        out = out.reshape(self.spec.size, self.spec.size).astype(np.uint8)
+        out = out.reshape(n, n).astype(np.uint8)
         if self._walked:
             rc = np.floor(self.frame.to_grid(np.concatenate(self._walked))).astype(np.int64)
-            n = self.spec.size
             ok = (rc[:, 0] >= 0) & (rc[:, 1] >= 0) & (rc[:, 0] < n) & (rc[:, 1] < n)
             out[rc[ok, 0], rc[ok, 1]] = FREE
         return out

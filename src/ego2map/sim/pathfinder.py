@@ -26,7 +26,7 @@ class PathFinder:
 
     def __init__(self, grid: NavGrid) -> None:
         self.grid = grid
-        self._fields: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._fields: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         # For snapping: the index of the nearest navigable cell of every cell.
         if grid.navigable.any():
             _, nearest = ndimage.distance_transform_edt(~grid.navigable, return_indices=True)
@@ -154,24 +154,24 @@ class PathFinder:
     def distance_field(self, goal) -> tuple[np.ndarray, np.ndarray]:
         """Geodesic distance (m) from every cell centre to ``goal`` (inf where unreachable), and the snapped goal.
 
-        Fields are cached per goal cell (the most recent ``FIELD_CACHE``).
+        Fields are cached per goal (the most recent ``FIELD_CACHE``).
         """
-        goal = self.snap_point(goal)
-        if np.isnan(goal[0]):
-            raise SceneError("the scene has no navigable space")
-        rc = self.grid.to_cell(goal[[0, 2]])
-        rc = self._snap_cell(goal) if not self.grid.navigable[rc[0], rc[1]] else rc
-        key = (int(rc[0]), int(rc[1]), round(float(goal[0]), 4), round(float(goal[2]), 4))
-        padded = self._fields.get(key)
-        if padded is None:
+        key = tuple(np.asarray(goal, np.float64).round(6).tolist())
+        hit = self._fields.get(key)
+        if hit is None:
+            snapped = self.snap_point(goal)
+            if np.isnan(snapped[0]):
+                raise SceneError("the scene has no navigable space")
+            rc = self.grid.to_cell(snapped[[0, 2]])
+            rc = self._snap_cell(snapped) if not self.grid.navigable[rc[0], rc[1]] else rc
             # Padded by one unreachable cell, so interpolation needs no bounds checks.
-            padded = np.pad(self._fast_march(goal[[0, 2]], rc), 1, constant_values=np.inf)
-            self._fields[key] = padded
+            hit = (np.pad(self._fast_march(snapped[[0, 2]], rc), 1, constant_values=np.inf), snapped)
+            self._fields[key] = hit
             if len(self._fields) > FIELD_CACHE:
                 self._fields.popitem(last=False)
         else:
             self._fields.move_to_end(key)
-        return padded[1:-1, 1:-1], goal
+        return hit[0][1:-1, 1:-1], hit[1]
 
     def _fast_march(self, goal_xz: np.ndarray, goal_rc: np.ndarray) -> np.ndarray:
         g = self.grid
