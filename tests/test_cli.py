@@ -52,3 +52,6 @@ def test_quick_demo_writes_a_report(tmp_path):
     assert summary["render_fps_320"] > 0 and len(summary["houses"]) == 1
     assert f'src="{summary["houses"][0]["id"]}.png"' in report
     assert (tmp_path / "demo" / f"{summary['houses'][0]['id']}.png").is_file()
+    assert summary["dataset"]["samples"]["train"] > 0 and summary["dataset"]["samples"]["val"] > 0
+    for figure in ("data_stats.png", "data_samples.png"):
+        assert (tmp_path / "demo" / figure).is_file() and f'src="{figure}"' in report

@@ -1,7 +1,7 @@
-"""`ego2map demo`: the whole pipeline on built-in procedural houses, ending in an HTML report.
+"""`ego2map demo`: the pipeline on built-in procedural houses, ending in an HTML report.
 
-At this stage of the project the pipeline is: generate houses, render them, measure the renderer. Each stage
-prints its time; houses already on disk from an earlier run are reused.
+Stages so far: generate houses, render them, measure the renderer, generate a small Ego²-Map train/val set,
+and draw its statistics and samples. Each stage prints its time; what an earlier run left on disk is reused.
 """
 
 from __future__ import annotations
@@ -9,25 +9,39 @@ from __future__ import annotations
 import html
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from tqdm import tqdm
 
+from ego2map.config import load_config
+from ego2map.dataset.config import DataConfig
+from ego2map.dataset.inspect import plot_samples, plot_statistics, statistics
+from ego2map.dataset.pipeline import generate
 from ego2map.errors import SceneError
 from ego2map.fileio import atomic_write
 from ego2map.scenes import Scene, load_scene
-from ego2map.scenes.procedural import HouseConfig, generate_house
+from ego2map.scenes.procedural import generate_house
+from ego2map.scenes.specs import SceneRef
 from ego2map.sim.camera import CameraSpec, Pose
 from ego2map.sim.preview import show_scene
 from ego2map.sim.renderer import Renderer
 
+T = TypeVar("T")
+VAL_SEED = 1000  # validation houses are numbered from here, apart from the training ones
 
-def _house(seed: int, folder: Path, cfg: HouseConfig) -> Scene:
+# The demo's dataset: the paper's rules, fewer viewpoints per house.
+DEMO_DATA = ["viewpoints.max_points=60"]
+QUICK_DATA = ["viewpoints.max_points=8", "view_width=96", "map_frame_size=64", "house.rooms=[3, 5]"]
+
+
+def _house(seed: int, folder: Path, data_cfg: DataConfig) -> Scene:
     try:
         return load_scene(folder)
     except SceneError:
-        scene = generate_house(seed, cfg)
+        scene = generate_house(seed, data_cfg.house)
         scene.save(folder)
         return scene
 
@@ -47,43 +61,63 @@ def _throughput(scene: Scene, frames: int, seed: int = 0, batch: int = 32) -> fl
         return frames / (time.perf_counter() - start)
 
 
+class _Stages:
+    """Runs named stages, printing and recording the time of each."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def __call__(self, name: str, fn: Callable[[], T]) -> T:
+        start = time.perf_counter()
+        result = fn()
+        self.seconds[name] = time.perf_counter() - start
+        print(f"[demo] {name}: {self.seconds[name]:.1f} s")
+        return result
+
+
 def run_demo(out: Path, houses: int = 4, quick: bool = False) -> Path:
     """Run the demo into ``out``; returns the path of the report."""
     out.mkdir(parents=True, exist_ok=True)
-    cfg = HouseConfig(rooms=(3, 5)) if quick else HouseConfig()
-    n = 1 if quick else houses
-    timings: dict[str, float] = {}
+    n_train = 1 if quick else houses
+    data_cfg = load_config(DataConfig, None, QUICK_DATA if quick else DEMO_DATA)
+    stage = _Stages()
 
-    t = time.perf_counter()
-    scenes = [_house(seed, out / "scenes" / f"house_{seed}", cfg) for seed in tqdm(range(n), desc="houses")]
-    timings["generate houses"] = time.perf_counter() - t
-    print(f"[demo] generated {n} houses in {timings['generate houses']:.1f} s")
+    train = [SceneRef("procedural", str(s)) for s in range(n_train)]
+    val = [SceneRef("procedural", str(VAL_SEED + s)) for s in range(1 if quick else max(1, houses // 4))]
+    scenes = stage("generate houses", lambda: [
+        _house(int(r.arg), out / "scenes" / r.scene_id, data_cfg) for r in tqdm(train, desc="houses")])
 
-    t = time.perf_counter()
     spec = CameraSpec(width=160, height=160) if quick else CameraSpec()
-    previews = []
-    for scene in tqdm(scenes, desc="previews"):
-        path = out / f"{scene.scene_id}.png"
-        show_scene(scene, path, views=2 if quick else 4, spec=spec)
-        previews.append(path)
-    timings["render previews"] = time.perf_counter() - t
-    print(f"[demo] rendered previews in {timings['render previews']:.1f} s")
-
-    t = time.perf_counter()
-    fps = _throughput(scenes[0], 60 if quick else 300)
-    timings["renderer throughput"] = time.perf_counter() - t
+    previews = [out / f"{s.scene_id}.png" for s in scenes]
+    stage("render previews", lambda: [show_scene(s, p, views=2 if quick else 4, spec=spec)
+                                      for s, p in zip(scenes, tqdm(previews, desc="previews"))])
+    fps = stage("renderer throughput", lambda: _throughput(scenes[0], 64 if quick else 320))
     print(f"[demo] renderer: {fps:.0f} frames/s (RGB + depth + semantics, 320x320)")
+
+    data = out / ("data-quick" if quick else "data")
+    manifest = stage("generate dataset", lambda: generate(data, train, val, data_cfg, workers=1 if quick else 2))
+    counts = {k: v["samples"] for k, v in manifest["splits"].items()}
+    print(f"[demo] dataset: {counts['train']} train and {counts['val']} val samples in {data}")
+
+    def figures() -> dict:
+        plot_samples(data, out / "data_samples.png", n=3 if quick else 6, split="val")
+        title = "training set (Figure 5 of the paper)"
+        return plot_statistics(statistics(data, "train"), out / "data_stats.png", title)
+
+    summary_stats = stage("dataset figures", figures)
 
     summary = {
         "houses": [{"id": s.scene_id, "rooms": [r.kind for r in s.regions], "instances": len(s.instances),
                     "triangles": len(s.faces)} for s in scenes],
         "render_fps_320": round(fps, 1),
-        "stage_seconds": {k: round(v, 2) for k, v in timings.items()},
+        "dataset": {"folder": str(data), "samples": counts, "statistics": summary_stats,
+                    "skipped_scenes": manifest["skipped"]},
+        "stage_seconds": {k: round(v, 2) for k, v in stage.seconds.items()},
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=1).encode())
     report = out / "report.html"
     atomic_write(report, _report_html(summary, previews).encode())
-    print(f"[demo] report: {report}")
+    print(f"[demo] report: {report} ({sum(stage.seconds.values()):.0f} s in all)")
     return report
 
 
@@ -96,15 +130,24 @@ def _report_html(summary: dict, previews: list[Path]) -> str:
                      for k, v in summary["stage_seconds"].items())
     images = "".join(f'<figure><img src="{p.name}" width="100%"><figcaption>{html.escape(p.stem)}</figcaption>'
                      f"</figure>" for p in previews)
+    d = summary["dataset"]
+    stats = ", ".join(f"{html.escape(k)} {v}" for k, v in d["statistics"].items())
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>ego2map demo</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 8px}}figure{{margin:1em 0}}</style></head><body>
 <h1>ego2map demo</h1>
 <p>Built-in procedural houses, rendered headless (RGB, z-depth, mpcat40 semantics).
 Renderer throughput: <b>{summary['render_fps_320']} frames/s</b> at 320×320 with read-back.</p>
+<h2>Time per stage</h2><table>{stages}</table>
+<h2>Pre-training data</h2>
+<p>{d['samples']['train']} training and {d['samples']['val']} validation samples (one angular pair and one
+(source, target, map) triplet each), following the paper's Appendix A. {stats}.</p>
+<figure><img src="data_stats.png" width="100%"><figcaption>Angular offsets, explorable distances and path
+lengths (the paper's Figure 5)</figcaption></figure>
+<figure><img src="data_samples.png" width="100%"><figcaption>Validation samples: source and target views,
+the semantic map with the path from blue (source) to red (target), and an angular pair</figcaption></figure>
 <h2>Houses</h2><table><tr><th>house</th><th>rooms</th><th>kinds</th><th>instances</th><th>triangles</th></tr>
 {rows}</table>
-<h2>Time per stage</h2><table>{stages}</table>
 <h2>Plans and views</h2>{images}
 </body></html>
 """
