@@ -12,6 +12,7 @@ from ego2map.errors import SceneError
 from ego2map.scenes.mesh_builder import MeshBuilder
 from ego2map.sim.agent import ACTIONS, Agent, forward_motion, wrap_angle
 from ego2map.sim.pathfinder import PathFinder
+from rooms import room
 
 R = 0.10
 STEP = 0.25
@@ -19,11 +20,7 @@ BOX_LO, BOX_HI = (3.0, 0.0, 3.0), (5.0, 1.0, 4.0)
 
 
 def floor_with(boxes=(), pillars=()) -> PathFinder:
-    """An 8 m × 8 m floor (top at y = 0, over [0, 8]²) carrying boxes (lo, hi) and pillars (x, z, radius).
-
-    Obstacles stand on the floor rather than at its edge: where a floor ends at a wall the grid blocks its last
-    cell as a ledge, half a cell inside the wall face, which is the grid's business, not the agent's.
-    """
+    """An 8 m × 8 m floor (top at y = 0, over [0, 8]²) carrying boxes (lo, hi) and pillars (x, z, radius)."""
     b = MeshBuilder()
     m = b.material("grey", (0.8, 0.8, 0.8))
     b.box((0, -0.05, 0), (8, 0, 8), b.instance("floor", 2), m)
@@ -98,6 +95,19 @@ def test_walking_into_an_obstacle_stops_at_the_radius_and_collides(box_floor, st
     agent.move_forward(STEP)
     agent.stop()
     assert not agent.previous_step_collided
+
+
+@pytest.mark.parametrize("start, direction, axis, stop_at", [
+    ((3.0, 0.0, 1.93), (0.0, -1.0), 2, R), ((3.0, 0.0, 2.07), (0.0, 1.0), 2, 4.0 - R),
+    ((2.93, 0.0, 2.0), (-1.0, 0.0), 0, R), ((3.07, 0.0, 2.0), (1.0, 0.0), 0, 6.0 - R),
+])
+def test_walking_into_a_room_wall_stops_at_the_radius(start, direction, axis, stop_at):
+    # The room's floor ends at the walls' inner faces, as the floors of scans do.
+    pf = PathFinder.from_scene(room(6.0, 4.0))
+    agent = Agent(pf, start, heading_towards(direction))
+    collided = [agent.move_forward(STEP) for _ in range(12)]
+    assert agent.position[axis] == pytest.approx(stop_at, abs=0.01)
+    assert collided[-1] and not collided[0] and agent.previous_step_collided
 
 
 def test_a_thin_panel_is_not_stepped_through():

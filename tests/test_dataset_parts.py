@@ -5,11 +5,14 @@ import numpy as np
 import pytest
 import webdataset as wds
 
+from ego2map.dataset.config import ViewpointConfig
 from ego2map.dataset.semantic_map import FIRST_CLASS, FREE, OBSTACLE, UNEXPLORED, MapBuilder, MapSpec, draw_map
 from ego2map.dataset.shards import FIELDS, decode_sample, encode_depth, encode_labels, encode_rgb, read_tar, write_tar
+from ego2map.dataset.viewpoints import sample_viewpoints, viewpoint_cap
 from ego2map.dataset.views import angular_offset, explorable_distance
 from ego2map.scenes.categories import MPCAT40_TO_SMNET, mpcat40_id
 from ego2map.scenes.mesh_builder import MeshBuilder
+from ego2map.scenes.procedural import generate_house
 from ego2map.sim.camera import CameraSpec, Pose
 from ego2map.sim.pathfinder import PathFinder
 from ego2map.sim.renderer import Renderer
@@ -152,3 +155,18 @@ def test_shards_open_with_webdataset_and_tar(tmp_path):
     again = tmp_path / "again.tar"
     write_tar(again, [(k, m) for k, m, _, _ in made])
     assert again.read_bytes() == path.read_bytes()
+
+
+def test_viewpoint_rules_hold_on_every_kept_point():
+    pf = PathFinder.from_scene(generate_house(3))
+    cfg = ViewpointConfig(max_points=40)
+    points = sample_viewpoints(pf, np.random.default_rng(0), cfg)
+    assert 10 < len(points) <= min(cfg.max_points, viewpoint_cap(pf, cfg))
+    main = pf.largest_island()
+    assert all(pf.island_of(p) == main and pf.island_radius(p) >= 1.5 for p in points)
+    for i, p in enumerate(points):
+        geo = pf.geodesic_distances(np.delete(points, i, axis=0), p)
+        assert geo.min() >= 0.40
+    assert viewpoint_cap(pf, ViewpointConfig()) == min(500, int(4 * pf.navigable_area()))
+    # A room too small for the island-radius rule gives none.
+    assert len(sample_viewpoints(PathFinder.from_scene(room(2.0, 2.0)), np.random.default_rng(0), cfg)) == 0

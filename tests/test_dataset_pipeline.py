@@ -15,6 +15,7 @@ from ego2map.dataset.pipeline import generate
 from ego2map.dataset.shards import FIELDS, decode_sample
 from ego2map.scenes.specs import parse_scenes
 from ego2map.sim.pathfinder import PathFinder
+from rooms import room
 
 # A small but complete configuration: every rule of the paper, fewer and smaller images.
 SMALL = ["view_width=64", "map_frame_size=48", "viewpoints.max_points=8", "shard_size=5", "map_turn_deg=60",
@@ -69,6 +70,7 @@ def test_samples_follow_the_rules(dataset):
         assert (s["map_labels"][cells[:, 0], cells[:, 1]] == 1).all()
         src, tgt = np.array(meta["positions"]["src"]), np.array(meta["positions"]["tgt"])
         assert pf.geodesic_distance(src, tgt) <= 7.0 + 0.1
+        assert pf.geodesic_distance(np.array(meta["path_end"]), tgt) <= 0.5
         offset = meta["angular_offset"]
         expected = (meta["headings"]["ang1"] - meta["headings"]["ang0"] + np.pi) % (2 * np.pi) - np.pi
         assert offset == pytest.approx(expected, abs=1e-5) and -np.pi <= offset < np.pi
@@ -125,6 +127,24 @@ def test_another_config_in_the_same_folder_is_refused(dataset, capsys):
     argv = ["data", "generate", "--scenes", "procedural:0", "--out", str(out), "--no-progress"]
     assert main(argv + [a for item in SMALL for a in ("--set", item)] + ["--set", "seed=5"]) == 2
     assert "another configuration" in capsys.readouterr().err
+
+
+def test_a_scene_too_small_is_skipped_with_a_warning(tmp_path, capsys):
+    tiny = tmp_path / "tiny"
+    room(2.0, 2.0).save(tiny)  # island radius under 1.5 m: no viewpoint qualifies
+    argv = ["data", "generate", "--scenes", "procedural:0", str(tiny), "--out", str(tmp_path / "o"), "--no-progress"]
+    assert main(argv + [a for item in SMALL for a in ("--set", item)]) == 0
+    out = capsys.readouterr().out
+    assert "1 scenes skipped" in out and "tiny" in out
+    manifest = read_manifest(tmp_path / "o")
+    assert manifest["splits"]["train"]["scenes_used"] == 1 and manifest["splits"]["train"]["samples"] > 0
+
+
+def test_output_path_that_is_a_file_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["data", "generate", "--scenes", "procedural:0", "--out", str(tmp_path / "file")]) == 2
+    err = capsys.readouterr().err
+    assert "output folder" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("spec", ["procedural:5-2", "hm3d", "procedural:x"])

@@ -128,7 +128,11 @@ def generate(out: Path, train: list[SceneRef], val: list[SceneRef], cfg: DataCon
         raise ConfigError("a scene is in both the train and the val split; splits must not share scenes")
     if not 0 <= rank < world_size:
         raise ConfigError(f"rank {rank} is outside world size {world_size}")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot use {out} as the output folder: {exc.strerror}; "
+                          "pass --out a writable folder") from None
     _check_config(out, cfg)
     tasks = [Task("train", r) for r in train] + [Task("val", r) for r in val]
     mine = [t for t in tasks[rank::world_size] if not _part(out, t)[1].is_file()]

@@ -175,6 +175,7 @@ class SceneSampler:
             "angular_offset": round(angular_offset(poses["ang0"].heading, poses["ang1"].heading), 6),
             "explorable": {r: round(self.explorable(v), 4) for r, v in roles.items()},
             "path": [[round(float(r), 3), round(float(c), 3)] for r, c in path_rc],
+            "path_end": [round(c, 4) for c in trip.poses[-1].position],
             "path_length": round(trip.path_length, 4),
             "geodesic": round(trip.geodesic, 4),
             "actions": trip.actions,
