@@ -114,6 +114,20 @@ def cmd_data_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from ego2map.config import load_config
+    from ego2map.train.config import TrainConfig
+    from ego2map.train.loop import Trainer
+
+    cfg = load_config(TrainConfig, args.config, args.overrides)
+    trainer = Trainer(cfg, args.data, args.out)
+    last = trainer.fit(progress=not args.no_progress)
+    if trainer.dist.is_main:
+        shown = {k: round(v, 4) for k, v in last.items() if k not in ("epoch",)}
+        print(f"trained {trainer.step}/{trainer.total_steps} steps into {args.out}: {json.dumps(shown)}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ego2map.demo import run_demo
 
@@ -172,6 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
     dshow.add_argument("--out", help="PNG to write (default DATA/samples.png)")
     dshow.add_argument("--split", default="train")
     dshow.set_defaults(func=cmd_data_show)
+
+    train = sub.add_parser("train", help="pre-train the RGBD encoder (run under torchrun for several GPUs or nodes)")
+    train.add_argument("--config", help="YAML preset, e.g. configs/cpu-small.yaml or configs/paper.yaml")
+    train.add_argument("--data", required=True, help="dataset folder written by `ego2map data generate`")
+    train.add_argument("--out", required=True, help="run folder: checkpoints, metrics.csv, tb/; resumes if present")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. optim.lr=1e-4")
+    train.set_defaults(func=cmd_train)
 
     demo = sub.add_parser("demo", help="the end-to-end demo on built-in procedural houses")
     demo.add_argument("--out", default="runs/demo", help="folder for the demo's outputs and report")

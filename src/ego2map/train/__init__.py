@@ -1,0 +1,1 @@
+"""Pre-training: data loading, configuration, the training loop and distributed set-up."""
