@@ -45,7 +45,8 @@ def main() -> None:
     from ego2map.model.ego2map import Ego2MapModel
     from ego2map.train.config import TrainConfig
 
-    overrides = [f"data.batch_size={args.batch}"] if args.batch else []
+    # Throughput does not depend on the starting weights; random ones need no files.
+    overrides = ["model.init=random", *([f"data.batch_size={args.batch}"] if args.batch else [])]
     cfg = load_config(TrainConfig, args.config, overrides)
     device = torch.device(args.device)
     m, b = cfg.model, cfg.data.batch_size
