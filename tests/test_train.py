@@ -102,3 +102,15 @@ def test_two_process_ddp_equals_one_process_on_the_whole_batch(data, tmp_path):
         torch.testing.assert_close(ddp[name], p, atol=1e-5, rtol=1e-5, msg=name)
         changed += 1
     assert changed > 10
+
+
+def test_torchrun_two_processes_on_cpu(data, tmp_path):
+    # The standard launcher, as users run it: gloo on CPU, rank 0 writes metrics and checkpoints.
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "ego2map.cli",
+           "train", "--data", str(data), "--out", str(out), "--no-progress", *TINY, "steps=2", "data.batch_size=2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert [int(r["step"]) for r in _rows(out / "metrics.csv")] == [1, 2]
+    assert (out / "checkpoints" / "last.pt").is_file() and "trained 2/2 steps" in done.stdout
