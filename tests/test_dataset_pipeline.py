@@ -12,7 +12,7 @@ from ego2map.config import load_config
 from ego2map.dataset.config import DataConfig
 from ego2map.dataset.inspect import iter_samples, read_manifest
 from ego2map.dataset.pipeline import generate
-from ego2map.dataset.shards import FIELDS, decode_sample
+from ego2map.dataset.shards import FIELDS, decode_sample, read_tar
 from ego2map.scenes.specs import parse_scenes
 from ego2map.sim.pathfinder import PathFinder
 from rooms import room
@@ -43,6 +43,9 @@ def test_manifest_and_splits(dataset):
     keys = [k for k, _ in iter_samples(out, "train")]
     assert len(keys) == len(set(keys)) == train["samples"]
     assert not {k.split("_")[0] for k in keys} & {k.split("_")[0] for k, _ in iter_samples(out, "val")}
+    # Shards interleave the scenes, so that batches mix environments.
+    first = [k for k, _ in read_tar(out / train["shards"][0])]
+    assert len({k.split("_")[0] for k in first}) > 1
     assert manifest["config_hash"] == _cfg().digest()
 
 

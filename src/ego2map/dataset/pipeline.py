@@ -20,8 +20,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ego2map.dataset.config import DataConfig
-from ego2map.dataset.scene_samples import SceneSampler, SceneSkipped
-from ego2map.dataset.shards import read_tar, write_tar
+from ego2map.dataset.scene_samples import SceneSampler, SceneSkipped, scene_rng
+from ego2map.dataset.shards import index_tar, read_members, write_tar
 from ego2map.errors import ConfigError, Ego2MapError
 from ego2map.fileio import atomic_write
 from ego2map.scenes.specs import SceneRef
@@ -151,27 +151,26 @@ def generate(out: Path, train: list[SceneRef], val: list[SceneRef], cfg: DataCon
 
 
 def assemble(out: Path, tasks: list[Task], cfg: DataConfig) -> dict:
-    """Write the shards of every split from the parts, in task order, and the manifest."""
+    """Write the shards of every split from the parts, and the manifest.
+
+    Samples are interleaved across scenes in one permutation fixed by the seed: a shard, and so a streaming
+    shuffle buffer and a batch, then holds many scenes, and the contrastive negatives come from other
+    environments as well as other paths, as the paper's do.
+    """
     manifest = {"config": cfg.to_dict(), "config_hash": cfg.digest(), "shard_size": cfg.shard_size,
                 "splits": {}, "skipped": []}
     for split in SPLITS:
         split_tasks = [t for t in tasks if t.split == split]
         records = [json.loads(_part(out, t)[1].read_text()) for t in split_tasks]
         manifest["skipped"] += [r["skipped"] for r in records if "skipped" in r]
-
-        def samples(split_tasks=split_tasks, records=records):
-            for task, record in zip(split_tasks, records):
-                if record["samples"]:
-                    yield from read_tar(_part(out, task)[0])
-
+        index = [(_part(out, task)[0], key, members) for task, record in zip(split_tasks, records)
+                 if record["samples"] for key, members in index_tar(_part(out, task)[0])]
+        order = scene_rng(cfg.seed, f"shards/{split}").permutation(len(index))
         shards, counts = [], []
-        stream = samples()
-        while True:
-            batch = [s for _, s in zip(range(cfg.shard_size), stream)]
-            if not batch:
-                break
+        for start in range(0, len(order), cfg.shard_size):
+            chunk = [index[i] for i in order[start : start + cfg.shard_size]]
             name = f"{split}-{len(shards):06d}.tar"
-            counts.append(write_tar(out / name, batch))
+            counts.append(write_tar(out / name, ((key, read_members(path, m)) for path, key, m in chunk)))
             shards.append(name)
         manifest["splits"][split] = {
             "scenes": [t.ref.scene_id for t in split_tasks], "shards": shards, "shard_counts": counts,

@@ -112,3 +112,27 @@ def read_tar(path: str | os.PathLike) -> Iterator[tuple[str, dict[str, bytes]]]:
             members[fieldname] = tar.extractfile(info).read()
         if key is not None:
             yield key, members
+
+
+def index_tar(path: str | os.PathLike) -> list[tuple[str, list[tuple[str, int, int]]]]:
+    """Where each sample's members lie in a tar: [(key, [(field, data offset, size), …]), …] in order."""
+    out: list[tuple[str, list[tuple[str, int, int]]]] = []
+    with tarfile.open(path, mode="r") as tar:
+        for info in tar:
+            if not info.isfile():
+                continue
+            key, _, fieldname = info.name.partition(".")
+            if not out or out[-1][0] != key:
+                out.append((key, []))
+            out[-1][1].append((fieldname, info.offset_data, info.size))
+    return out
+
+
+def read_members(path: str | os.PathLike, members: list[tuple[str, int, int]]) -> dict[str, bytes]:
+    """One sample's members, read from their offsets in the tar at ``path`` (see `index_tar`)."""
+    with open(path, "rb") as fh:
+        out = {}
+        for fieldname, offset, size in members:
+            fh.seek(offset)
+            out[fieldname] = fh.read(size)
+        return out
