@@ -128,6 +128,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from ego2map.evaluate import evaluate_checkpoint, format_table, write_report
+
+    result = evaluate_checkpoint(args.checkpoint, args.data, args.split, args.batch_size, args.device,
+                                 progress=not args.no_progress)
+    print(format_table(result))
+    for path in write_report(result, args.out or result["run"]):
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ego2map.hub import export_encoder
+
+    meta = export_encoder(args.run, args.out)
+    size, train = meta["input"]["img_size"], meta["training"]
+    print(f"wrote {args.out}: {meta['architecture']['rgbd_vit']} RGBD encoder, {meta['feature_dim']}-d features at "
+          f"{size}×{size} px, step {train['step']}/{train['total_steps']} of {args.run}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ego2map.demo import run_demo
 
@@ -194,6 +215,21 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. optim.lr=1e-4")
     train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="validate the pre-training objectives on held-out scenes (Δθ, Δd, I→M, M→I)")
+    ev.add_argument("--checkpoint", required=True, help="run folder (uses checkpoints/last.pt) or a checkpoint file")
+    ev.add_argument("--data", required=True, help="dataset folder written by `ego2map data generate`")
+    ev.add_argument("--split", default="val", help="split to evaluate on (default val: held-out scenes)")
+    ev.add_argument("--batch-size", type=int, default=128, help="triplets per retrieval batch (paper: 128)")
+    ev.add_argument("--out", help="folder for eval.md and eval.json (default: the run folder)")
+    ev.add_argument("--device", help="torch device, e.g. cpu or cuda:1 (default: cuda when available)")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.set_defaults(func=cmd_eval)
+
+    export = sub.add_parser("export", help="write a run's RGBD encoder alone (safetensors + JSON) for load_encoder")
+    export.add_argument("run", help="run folder written by `ego2map train` (uses checkpoints/last.pt)")
+    export.add_argument("--out", required=True, help="folder to write, e.g. encoders/e2m-small")
+    export.set_defaults(func=cmd_export)
 
     demo = sub.add_parser("demo", help="the end-to-end demo on built-in procedural houses")
     demo.add_argument("--out", default="runs/demo", help="folder for the demo's outputs and report")
