@@ -1,11 +1,13 @@
 """`ego2map demo`: the pipeline on built-in procedural houses, ending in an HTML report.
 
-Stages so far: generate houses, render them, measure the renderer, generate a small Ego²-Map train/val set,
-and draw its statistics and samples. Each stage prints its time; what an earlier run left on disk is reused.
+Stages: generate houses, render them, measure the renderer, generate a small Ego²-Map train/val set and draw
+its statistics and samples, train the ``cpu-small`` preset, evaluate it on the held-out house, and export its
+RGBD encoder. Each stage prints its time; what an earlier run left on disk is reused (training resumes).
 """
 
 from __future__ import annotations
 
+import csv
 import html
 import json
 import time
@@ -20,16 +22,24 @@ from ego2map.config import load_config
 from ego2map.dataset.config import DataConfig
 from ego2map.dataset.inspect import plot_samples, plot_statistics, statistics
 from ego2map.dataset.pipeline import generate
-from ego2map.errors import SceneError
+from ego2map.errors import ConfigError, SceneError
+from ego2map.evaluate import evaluate_checkpoint, format_table, to_markdown, write_report
 from ego2map.fileio import atomic_write
+from ego2map.hub import export_encoder
 from ego2map.scenes import Scene, load_scene
 from ego2map.scenes.procedural import generate_house
 from ego2map.scenes.specs import SceneRef
 from ego2map.sim.camera import CameraSpec, Pose
 from ego2map.sim.preview import show_scene
 from ego2map.sim.renderer import Renderer
+from ego2map.train.config import TrainConfig
+from ego2map.train.loop import Trainer
 
 T = TypeVar("T")
+PRESETS = Path(__file__).resolve().parents[2] / "configs"
+# Training: cpu-small on the demo set; the quick version takes two steps of a small batch.
+DEMO_TRAIN = ["epochs=15"]
+QUICK_TRAIN = ["steps=2", "data.batch_size=4", "data.workers=0", "log_every=1"]
 VAL_SEED = 1000  # validation houses are numbered from here, apart from the training ones
 
 # The demo's dataset: the paper's rules, fewer viewpoints per house.
@@ -106,22 +116,71 @@ def run_demo(out: Path, houses: int = 4, quick: bool = False) -> Path:
 
     summary_stats = stage("dataset figures", figures)
 
+    preset = PRESETS / "cpu-small.yaml"
+    if not preset.is_file():
+        raise ConfigError(f"the demo needs {preset}: run it from a checkout of ego2map (scripts/demo)")
+    train_cfg = load_config(TrainConfig, preset, QUICK_TRAIN if quick else DEMO_TRAIN)
+    run = out / ("run-quick" if quick else "run")
+    stage("train cpu-small", lambda: Trainer(train_cfg, data, run).fit())
+    stage("loss curves", lambda: plot_losses(run / "metrics.csv", out / "losses.png"))
+    val_samples = counts["val"]
+    eval_batch = min(128, 2 ** int(np.log2(max(val_samples, 2))))
+    result = stage("evaluate", lambda: evaluate_checkpoint(run, data, "val", batch_size=eval_batch))
+    write_report(result, out)
+    print(format_table(result))
+    stage("export encoder", lambda: export_encoder(run, out / "encoder"))
+
     summary = {
         "houses": [{"id": s.scene_id, "rooms": [r.kind for r in s.regions], "instances": len(s.instances),
                     "triangles": len(s.faces)} for s in scenes],
         "render_fps_320": round(fps, 1),
         "dataset": {"folder": str(data), "samples": counts, "statistics": summary_stats,
                     "skipped_scenes": manifest["skipped"]},
+        "evaluation": {"batch": eval_batch, "metrics": result["metrics"]},
         "stage_seconds": {k: round(v, 2) for k, v in stage.seconds.items()},
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=1).encode())
     report = out / "report.html"
-    atomic_write(report, _report_html(summary, previews).encode())
+    atomic_write(report, _report_html(summary, previews, to_markdown(result)).encode())
     print(f"[demo] report: {report} ({sum(stage.seconds.values()):.0f} s in all)")
     return report
 
 
-def _report_html(summary: dict, previews: list[Path]) -> str:
+def plot_losses(metrics_csv: Path, out: Path) -> None:
+    """The three objectives' training losses against the step, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(metrics_csv, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    curves = (("loss_contrastive", "contrastive (InfoNCE, both directions)"),
+              ("loss_angular", "angular offset (MSE, rad²)"), ("loss_explorable", "explorable distance (MSE, m²)"))
+    for key, label in curves:
+        points = [(int(r["step"]), float(r[key])) for r in rows if r.get(key)]
+        if points:
+            ax.plot(*zip(*points), label=label)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def _markdown_table(markdown: str) -> str:
+    """The evaluation's Markdown (a headline, a pipe table, notes) as HTML."""
+    lines = [line for line in markdown.splitlines() if line.strip()]
+    table = [line for line in lines if line.startswith("|") and not set(line) <= set("|-: ")]
+    cells = [[html.escape(c.strip()) for c in line.strip("|").split("|")] for line in table]
+    rows = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in cells)
+    text = "".join(f"<p>{html.escape(line.lstrip('- '))}</p>" for line in lines if not line.startswith("|"))
+    return f"<table>{rows}</table>{text}"
+
+
+def _report_html(summary: dict, previews: list[Path], evaluation_md: str) -> str:
     rows = "".join(
         f"<tr><td>{html.escape(h['id'])}</td><td>{len(h['rooms'])}</td><td>{html.escape(', '.join(h['rooms']))}"
         f"</td><td>{h['instances']}</td><td>{h['triangles']}</td></tr>" for h in summary["houses"]
@@ -146,6 +205,9 @@ Renderer throughput: <b>{summary['render_fps_320']} frames/s</b> at 320×320 wit
 lengths (the paper's Figure 5)</figcaption></figure>
 <figure><img src="data_samples.png" width="100%"><figcaption>Validation samples: source and target views,
 the semantic map with the path from blue (source) to red (target), and an angular pair</figcaption></figure>
+<h2>Pre-training (cpu-small)</h2>
+<figure><img src="losses.png" width="70%"><figcaption>Training losses of the three objectives</figcaption></figure>
+<h2>Evaluation on the held-out house</h2>{_markdown_table(evaluation_md)}
 <h2>Houses</h2><table><tr><th>house</th><th>rooms</th><th>kinds</th><th>instances</th><th>triangles</th></tr>
 {rows}</table>
 <h2>Plans and views</h2>{images}
