@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import tarfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,20 +29,32 @@ def read_manifest(root: str | Path) -> dict:
         raise Ego2MapError(f"malformed {path}: {exc}; regenerate the dataset") from None
 
 
-def iter_samples(root: str | Path, split: str = "train") -> Iterator[tuple[str, dict[str, bytes]]]:
-    """Raw samples of one split, shard by shard."""
+def _shards(root: str | Path, split: str) -> list[Path]:
     manifest = read_manifest(root)
     if split not in manifest["splits"]:
         raise Ego2MapError(f"split {split!r} not in {root}; it has {', '.join(manifest['splits'])}")
-    for shard in manifest["splits"][split]["shards"]:
-        yield from read_tar(Path(root) / shard)
+    return [Path(root) / shard for shard in manifest["splits"][split]["shards"]]
+
+
+def iter_samples(root: str | Path, split: str = "train") -> Iterator[tuple[str, dict[str, bytes]]]:
+    """Raw samples of one split, shard by shard."""
+    for shard in _shards(root, split):
+        yield from read_tar(shard)
+
+
+def iter_meta(root: str | Path, split: str = "train") -> Iterator[dict]:
+    """The ``meta.json`` of every sample of a split; the images are skipped, not read (shards are plain tars)."""
+    for shard in _shards(root, split):
+        with tarfile.open(shard) as tar:
+            for info in tar:
+                if info.name.endswith(".meta.json"):
+                    yield json.loads(tar.extractfile(info).read())
 
 
 def statistics(root: str | Path, split: str = "train") -> dict:
     """Angular offsets (rad), explorable distances (m), path lengths (m) and action counts of a split."""
     offsets, explorable, lengths, actions = [], [], [], []
-    for _, members in iter_samples(root, split):
-        meta = json.loads(members["meta.json"])
+    for meta in iter_meta(root, split):
         offsets.append(meta["angular_offset"])
         explorable.extend(meta["explorable"].values())
         lengths.append(meta["path_length"])

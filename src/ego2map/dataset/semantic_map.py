@@ -35,10 +35,6 @@ class MapSpec:
     floor_band: float = 0.10  # points this close to the feet's height are floor
     agent_height: float = 1.50  # points above this (ceilings, lamps) are ignored
 
-    @property
-    def extent(self) -> float:
-        return self.size * self.cell
-
 
 def _code_lut() -> np.ndarray:
     """mpcat40 id -> map code for points above the floor: a class code, or obstacle."""

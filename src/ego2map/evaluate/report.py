@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import pickle
-import tarfile
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -19,7 +18,7 @@ import torch
 from tqdm import tqdm
 
 from ego2map.config import from_dict
-from ego2map.dataset.inspect import read_manifest
+from ego2map.dataset.inspect import read_manifest, statistics
 from ego2map.errors import ConfigError, Ego2MapError
 from ego2map.evaluate.metrics import mean_absolute_error, retrieval_accuracy
 from ego2map.fileio import atomic_write
@@ -63,20 +62,11 @@ def checkpoint_file(run_or_checkpoint: str | Path) -> Path:
 
 
 def train_mean_explorable(root: str | Path) -> float | None:
-    """Mean explorable distance (m) over all four views of the train split, or None without training samples.
-
-    Reads only the ``meta.json`` members: the shards are plain tars, so tarfile seeks past the images, where
-    `ego2map.dataset.inspect.statistics` would read every image of the (large) train split.
-    """
-    total, count = 0.0, 0
-    for shard in read_manifest(root)["splits"].get("train", {}).get("shards", []):
-        with tarfile.open(Path(root) / shard) as tar:
-            for info in tar:
-                if info.name.endswith(".meta.json"):
-                    values = json.loads(tar.extractfile(info).read())["explorable"].values()
-                    total += sum(values)
-                    count += len(values)
-    return total / count if count else None
+    """Mean explorable distance (m) over all four views of the train split, or None without training samples."""
+    if "train" not in read_manifest(root)["splits"]:
+        return None
+    explorable = statistics(root, "train")["explorable"]
+    return float(explorable.mean()) if len(explorable) else None
 
 
 def _load(file: Path) -> tuple[TrainConfig, dict]:

@@ -87,8 +87,3 @@ class ModelConfig:
     def rgb_mean_std(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Per-channel mean and std the RGB input is normalised with, matching the initial weights."""
         return (HALF_MEAN, HALF_STD) if self.init == "imagenet21k" else (CLIP_MEAN, CLIP_STD)
-
-    @property
-    def map_mean_std(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """Per-channel mean and std of the map image (CLIP's: the map encoder starts from CLIP)."""
-        return CLIP_MEAN, CLIP_STD

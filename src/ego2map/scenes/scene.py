@@ -152,10 +152,6 @@ class Scene:
         inst[part] = self.face_instance
         return lo, hi, inst
 
-    def instance_faces(self, instance_id: int) -> np.ndarray:
-        """Indices of the faces labelled with ``instance_id``."""
-        return np.flatnonzero(self.face_instance == instance_id)
-
     def groups(self) -> list[tuple[int, int, np.ndarray]]:
         """Faces split by (instance, material), sorted by both: the order in which scenes are saved."""
         key = self.face_instance.astype(np.int64) * (len(self.materials) + 1) + self.face_material

@@ -59,11 +59,6 @@ class CameraSpec:
         """Focal length in pixels (the same along both axes)."""
         return self.width / (2.0 * math.tan(self.hfov / 2.0))
 
-    @property
-    def vfov(self) -> float:
-        """Vertical field of view in radians."""
-        return 2.0 * math.atan(math.tan(self.hfov / 2.0) * self.height / self.width)
-
 
 @dataclass(frozen=True)
 class Pose:

@@ -97,8 +97,13 @@ class Trainer:
         }
         if torch.cuda.is_available():
             state["rng_cuda"] = torch.cuda.get_rng_state_all()
-        _atomic_save(state, self.checkpoint_path)
-        _atomic_save(state, self.checkpoint_path.with_name(f"step-{self.step:07d}.pt"))
+        step_file = self.checkpoint_path.with_name(f"step-{self.step:07d}.pt")
+        _atomic_save(state, step_file)
+        # last.pt is the same file under a second name: written once, switched atomically.
+        tmp = self.checkpoint_path.with_name(f".{CHECKPOINT}.link{os.getpid()}")
+        tmp.unlink(missing_ok=True)
+        os.link(step_file, tmp)
+        os.replace(tmp, self.checkpoint_path)
 
     def resume(self) -> bool:
         """Load the last checkpoint if there is one; refuses one made with another configuration."""
