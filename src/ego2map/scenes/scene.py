@@ -2,6 +2,8 @@
 
 On disk a scene is a folder holding ``scene.glb`` (one glTF mesh per (instance, material) group, textures
 embedded, viewable in any glTF tool) and ``scene.json`` (instances, regions, materials and the group order).
+Scans (HM3D, Matterport3D) are not saved this way: they are read from their original files every time (see
+`ego2map.scenes.scans`), and their instance labels live on a separate `SemanticMesh`.
 """
 
 from __future__ import annotations
@@ -56,12 +58,83 @@ class Region:
 
 
 @dataclass
+class SemanticMesh:
+    """The labelled geometry of a scan, separate from its RGB mesh (HM3D's ``.semantic.glb``, MP3D's PLY).
+
+    A face takes its instance from ``id_textures[face_texture]`` sampled per pixel at the UVs with nearest
+    filtering (images top row first, UVs with v up, as for `Scene` textures), or from ``face_instance``
+    where ``face_texture`` is -1. For textured faces ``face_instance`` holds the instance at the face's
+    centroid: good enough for bounding boxes and plans, never used for rendering.
+    """
+
+    vertices: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) int32
+    face_instance: np.ndarray  # (F,) int32
+    uvs: np.ndarray | None = None  # (V, 2) float32; needed when any face is textured
+    face_texture: np.ndarray | None = None  # (F,) int32, -1 for untextured faces; None: all untextured
+    id_textures: list[np.ndarray] = field(default_factory=list)  # (H, W) int32 instance ids each
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32)
+        self.face_instance = np.ascontiguousarray(self.face_instance, dtype=np.int32)
+        if self.face_texture is None:
+            self.face_texture = np.full(len(self.faces), -1, np.int32)
+        self.face_texture = np.ascontiguousarray(self.face_texture, dtype=np.int32)
+        if self.uvs is None:
+            self.uvs = np.zeros((len(self.vertices), 2), np.float32)
+        self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float32)
+        self.id_textures = [np.ascontiguousarray(t, dtype=np.int32) for t in self.id_textures]
+
+    def validate(self, instances: dict[int, Instance]) -> None:
+        """Raise `SceneError` when arrays disagree or ids are missing from ``instances``."""
+        v, f = self.vertices, self.faces
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise SceneError(f"semantic mesh arrays have wrong shapes: vertices {v.shape}, faces {f.shape}")
+        if self.uvs.shape != (len(v), 2):
+            raise SceneError(f"semantic mesh uvs have shape {self.uvs.shape}, expected ({len(v)}, 2)")
+        if self.face_instance.shape != (len(f),) or self.face_texture.shape != (len(f),):
+            raise SceneError("semantic mesh face_instance and face_texture need one entry per face")
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise SceneError("semantic mesh faces reference vertices that do not exist")
+        if len(f) and (self.face_texture.min() < -1 or self.face_texture.max() >= len(self.id_textures)):
+            raise SceneError("semantic mesh faces reference id textures that do not exist")
+        for t in self.id_textures:
+            if t.ndim != 2:
+                raise SceneError(f"semantic id textures must be (H, W) arrays, got {t.shape}")
+        # Counting, not np.unique: id textures of scans hold tens of millions of texels.
+        top = max(instances, default=0)
+        seen = np.zeros(top + 1, bool)
+        for ids in (self.face_instance, *self.id_textures):
+            if ids.size and (ids.min() < 0 or ids.max() > top):
+                raise SceneError(f"semantic mesh references instance ids outside 0..{top}")
+            seen |= np.bincount(ids.ravel(), minlength=top + 1) > 0
+        missing = set(np.flatnonzero(seen).tolist()) - set(instances) - {0}
+        if missing:
+            raise SceneError(f"semantic mesh references instances missing from the instance table: "
+                             f"{sorted(missing)[:5]}")
+
+    def instance_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(lo (P, 3), hi (P, 3), instance (P,))``: the box of each instance's faces (by ``face_instance``)."""
+        ids, part = np.unique(self.face_instance, return_inverse=True)
+        tri = self.vertices[self.faces]
+        lo, hi = np.full((len(ids), 3), np.inf, np.float32), np.full((len(ids), 3), -np.inf, np.float32)
+        np.minimum.at(lo, part, tri.min(axis=1))
+        np.maximum.at(hi, part, tri.max(axis=1))
+        keep = ids != 0
+        return lo[keep], hi[keep], ids[keep].astype(np.int32)
+
+
+@dataclass
 class Scene:
     """A labelled triangle mesh in the world frame (metres, y up).
 
     Instance id 0 is reserved for "no instance"; every face of a well-formed scene names a listed instance.
     ``lit`` says whether the renderer should shade by the light direction (procedural houses) or show the
-    texture colours as they are (scans, whose lighting is baked in).
+    texture colours as they are (scans, whose lighting is baked in). ``semantic``, when set, is the labelled
+    geometry the renderer draws the instance image from (scans); the main mesh's ``face_instance`` is then
+    unused (0). ``closed_solids`` says whether every object is a closed surface with outward faces, which lets
+    the navigation grid block the inside of solids; scans are open surfaces of uncertain winding.
     """
 
     vertices: np.ndarray  # (V, 3) float32
@@ -76,6 +149,8 @@ class Scene:
     lit: bool = True
     light_dir: tuple[float, float, float] = (-0.4, -1.0, -0.3)
     meta: dict = field(default_factory=dict)
+    semantic: SemanticMesh | None = None
+    closed_solids: bool = True
 
     def __post_init__(self) -> None:
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
@@ -107,6 +182,8 @@ class Scene:
         for inst in self.instances.values():
             if not 0 <= inst.category < len(MPCAT40):
                 raise SceneError(f"instance {inst.id} has category {inst.category}, not an mpcat40 id")
+        if self.semantic is not None:
+            self.semantic.validate(self.instances)
 
     @property
     def scene_id(self) -> str:
@@ -136,7 +213,10 @@ class Scene:
 
         Returns ``(lo (P, 3), hi (P, 3), instance (P,))``; a part spanning several instances is listed under
         the last of them, which does not happen in procedural houses (every primitive has its own vertices).
+        A scan's mesh is one connected sheet, so with a semantic mesh the parts are its instances instead.
         """
+        if self.semantic is not None:
+            return self.semantic.instance_bounds()
         f = self.faces
         nf, nv = len(f), len(self.vertices)
         rows = np.repeat(np.arange(nf), 3)
@@ -173,10 +253,17 @@ class Scene:
         return _assemble(
             parts, materials=list(self.materials), textures=list(self.textures), instances=dict(self.instances),
             regions=list(self.regions), lit=self.lit, light_dir=self.light_dir, meta=dict(self.meta),
+            semantic=self.semantic, closed_solids=self.closed_solids,
         )
 
     def save(self, folder: str | os.PathLike) -> Path:
-        """Write ``scene.glb`` and ``scene.json`` into ``folder`` (created), each atomically."""
+        """Write ``scene.glb`` and ``scene.json`` into ``folder`` (created), each atomically.
+
+        Scenes with a semantic mesh (scans) are refused: they are read from their original files each time.
+        """
+        if self.semantic is not None:
+            raise SceneError("scans are not saved as ego2map scenes: they are read from their original files; "
+                             "pass the hm3d:PATH or mp3d:PATH spec wherever a scene is expected")
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         canon = self.canonical()
@@ -201,6 +288,7 @@ class Scene:
             "regions": [asdict(r) for r in canon.regions],
             "lit": canon.lit,
             "light_dir": list(canon.light_dir),
+            "closed_solids": canon.closed_solids,
             "meta": canon.meta,
         }
         atomic_write(folder / GLB_NAME, tm_scene.export(file_type="glb"))
@@ -263,7 +351,7 @@ def load_scene(folder: str | os.PathLike) -> Scene:
     return _assemble(
         parts, materials=materials, textures=textures, instances=instances, regions=regions,
         lit=bool(meta.get("lit", True)), light_dir=tuple(meta.get("light_dir", (-0.4, -1.0, -0.3))),
-        meta=dict(meta.get("meta", {})),
+        meta=dict(meta.get("meta", {})), closed_solids=bool(meta.get("closed_solids", True)),
     )
 
 

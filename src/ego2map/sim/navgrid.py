@@ -8,6 +8,9 @@ inside a closed solid (a wall, a wardrobe) and is blocked too; so is a cell at t
 so the eroded boundary is placed to about a centimetre, not to a cell; a point is navigable where the
 bilinearly interpolated clearance is at least the agent radius.
 
+Scans (``Scene.closed_solids`` false) are open surfaces of uncertain winding: their faces count as walkable
+whichever way they face, and the inside-a-solid test is skipped (the climbable-band obstacles bound them).
+
 Multi-floor meshes: one floor level is supported per grid, chosen by ``floor_height`` (default: the level
 with the most walkable area); surfaces from 0.5 m below it to ``max_climb`` above it count as its floor.
 Stairs between levels are not followed.
@@ -170,7 +173,8 @@ def build_navgrid(scene: Scene, config: NavGridConfig | None = None) -> NavGrid:
     flat = lambda xz: (np.floor((xz[:, 1] - origin[1]) / cell).astype(np.int64) * shape[1]  # noqa: E731
                        + np.floor((xz[:, 0] - origin[0]) / cell).astype(np.int64))
     walk_ny = math.cos(math.radians(cfg.max_slope_deg))
-    walk_faces = scene.faces[scene.face_normals()[:, 1] >= walk_ny]
+    normal_y = scene.face_normals()[:, 1]
+    walk_faces = scene.faces[(normal_y if scene.closed_solids else np.abs(normal_y)) >= walk_ny]
     if cfg.floor_height is None:
         samples = list(_surface_points(scene.vertices, walk_faces, spacing * 4))
         if not samples:
@@ -198,7 +202,7 @@ def build_navgrid(scene: Scene, config: NavGridConfig | None = None) -> NavGrid:
         band = above & (rel <= cfg.height)
         if band.any():
             obstacle_xz.append(np.unique(np.round(pts[band][:, [0, 2]] / 0.005).astype(np.int64), axis=0))
-        if cfg.solid_fill and above.any():
+        if cfg.solid_fill and scene.closed_solids and above.any():
             ai, ay, aup = idx[above], pts[above, 1], ny[above] > 0
             order = np.lexsort((ay, ai))
             ai, ay, aup = ai[order], ay[order], aup[order]

@@ -7,6 +7,11 @@ both sides, so renderers may be built before forking data-generation workers (ea
 The scene is uploaded once as per-face-vertex arrays (flat normals, material colours and instance ids need no
 index sharing) sorted by texture, so a frame with RGB is one draw per distinct texture; a frame without RGB is
 a single draw of a shader that writes only depth and ids.
+
+A scan (a scene with a `SemanticMesh`) has its labels on separate geometry: its instance image comes from a
+second pass that draws that mesh alone, depth-tested against its own z-buffer, taking each pixel's id from
+the mesh's id texture (nearest texel, never filtered) or from the face. Scenes without one take the
+single-pass path above, unchanged.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import moderngl
 import numpy as np
 
 from ego2map.errors import RendererError
-from ego2map.scenes.scene import Scene
+from ego2map.scenes.scene import Scene, SemanticMesh
 from ego2map.sim.camera import CameraSpec, Pose, camera_position, projection_matrix, view_matrix
 
 OUTPUTS = ("rgb", "depth", "semantic")
@@ -43,6 +48,10 @@ VERTEX_ATTRIBUTES = ("in_pos", "in_normal", "in_uv", "in_color", "in_instance")
 # The depth-and-ids pass reads only the position and the instance id of the same interleaved buffer.
 GEOMETRY_FORMAT = f"3f {VERTEX_DTYPE.fields['instance'][1] - VERTEX_DTYPE.fields['normal'][1]}x 1i"
 GEOMETRY_ATTRIBUTES = ("in_pos", "in_instance")
+
+SEMANTIC_DTYPE = np.dtype([("pos", np.float32, 3), ("uv", np.float32, 2), ("instance", np.int32)])
+SEMANTIC_FORMAT = "3f 2f 1i"
+SEMANTIC_ATTRIBUTES = ("in_pos", "in_uv", "in_instance")
 
 _VERTEX_SHADER = """
 layout(std140) uniform Frame {
@@ -100,6 +109,35 @@ void main() {
 #endif
     f_depth = clamp(v_depth, u_depth_range.x, u_depth_range.y);
     f_instance = v_instance;
+}
+"""
+
+_SEMANTIC_VERTEX_SHADER = """
+layout(std140) uniform Frame {
+    mat4 u_view_proj;
+    vec4 u_view_z;
+    vec4 u_eye;
+};
+in vec3 in_pos;
+in vec2 in_uv;
+in int in_instance;
+out vec2 v_uv;
+flat out int v_instance;
+void main() {
+    gl_Position = u_view_proj * vec4(in_pos, 1.0);
+    v_uv = in_uv;
+    v_instance = in_instance;
+}
+"""
+
+_SEMANTIC_FRAGMENT_SHADER = """
+uniform isampler2D u_ids;
+uniform bool u_textured;
+in vec2 v_uv;
+flat in int v_instance;
+layout(location = 0) out int f_instance;
+void main() {
+    f_instance = u_textured ? texture(u_ids, v_uv).r : v_instance;
 }
 """
 
@@ -214,6 +252,32 @@ def expand_scene(scene: Scene) -> ExpandedMesh:
     return ExpandedMesh(vertices=vertices, textures=images, draws=draws)
 
 
+@dataclass
+class ExpandedSemantic:
+    """A semantic mesh as per-face-vertex records sorted by id texture (untextured faces first).
+
+    ``textures`` are the id images flipped bottom-up like `ExpandedMesh.textures`; ``draws`` holds
+    ``(texture index or -1 for per-face ids, first vertex, vertex count)``.
+    """
+
+    vertices: np.ndarray  # (3F,) SEMANTIC_DTYPE
+    textures: list[np.ndarray]
+    draws: list[tuple[int, int, int]]
+
+
+def expand_semantic(mesh: SemanticMesh) -> ExpandedSemantic:
+    """Expand a semantic mesh into the vertex records of the renderer's instance pass."""
+    order = np.argsort(mesh.face_texture, kind="stable")
+    corners = mesh.faces[order].reshape(-1)
+    vertices = np.empty(len(corners), SEMANTIC_DTYPE)
+    vertices["pos"] = mesh.vertices[corners]
+    vertices["uv"] = mesh.uvs[corners]
+    vertices["instance"] = np.repeat(mesh.face_instance[order], 3)
+    used, starts, counts = np.unique(mesh.face_texture[order], return_index=True, return_counts=True)
+    draws = [(int(t), 3 * int(a), 3 * int(c)) for t, a, c in zip(used, starts, counts)]
+    return ExpandedSemantic(vertices, [np.ascontiguousarray(t[::-1]) for t in mesh.id_textures], draws)
+
+
 class Renderer:
     """Renders one scene from many poses; GL objects are created once and reused for every frame.
 
@@ -259,8 +323,38 @@ class Renderer:
         self._draws = [(self._textures[t], first, count) for t, first, count in mesh.draws]
         self._scene_objects = [self._rgb_vao, self._geo_vao, self._rgb_prog, self._geo_prog, self._vbo,
                                self._ubo, *self._textures]
+        self._sem_draws = None if self.scene.semantic is None else self._build_semantic(self.scene.semantic)
         self._targets: list = []
         self._make_targets()
+
+    def _build_semantic(self, semantic: SemanticMesh) -> list[tuple[moderngl.Texture | None, int, int]]:
+        """Upload the semantic mesh and its id textures; the draws of the instance pass."""
+        ctx, mesh = self._ctx, expand_semantic(semantic)
+        vbo = ctx.buffer(mesh.vertices.tobytes() if len(mesh.vertices) else bytes(SEMANTIC_DTYPE.itemsize))
+        self._sem_prog = ctx.program(vertex_shader="#version 330\n" + _SEMANTIC_VERTEX_SHADER,
+                                     fragment_shader="#version 330\n" + _SEMANTIC_FRAGMENT_SHADER)
+        self._sem_prog["Frame"].binding = 0
+        self._sem_prog["u_ids"].value = 0
+        self._sem_vao = ctx.vertex_array(self._sem_prog, [(vbo, SEMANTIC_FORMAT, *SEMANTIC_ATTRIBUTES)])
+        ids = []
+        for image in mesh.textures:
+            tex = ctx.texture((image.shape[1], image.shape[0]), 1, image.tobytes(), dtype="i4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # ids must never be blended
+            ids.append(tex)
+        self._scene_objects += [self._sem_vao, self._sem_prog, vbo, *ids]
+        return [(None if t < 0 else ids[t], first, count) for t, first, count in mesh.draws]
+
+    def _semantic_pass(self, out: np.ndarray) -> None:
+        """Draw the semantic mesh alone into the id buffer (its own cleared z-buffer) and read it into ``out``."""
+        target = self._clear_instance
+        target.clear(depth=1.0)
+        target.use()
+        for tex, first, count in self._sem_draws:
+            self._sem_prog["u_textured"].value = tex is not None
+            if tex is not None:
+                tex.use(0)
+            self._sem_vao.render(moderngl.TRIANGLES, vertices=count, first=first)
+        target.read_into(out, components=1, attachment=0, dtype="i4")
 
     def _program(self, defines: str) -> moderngl.Program:
         head = "#version 330\n" + defines
@@ -336,26 +430,32 @@ class Renderer:
         self._ctx.enable_only(moderngl.DEPTH_TEST)
         self._ubo.bind_to_uniform_block(0)
         bg, max_depth = BACKGROUND_RGB, self.spec.max_depth
+        sem_pass = with_sem and self._sem_draws is not None
+        main_pass = with_rgb or with_depth or not sem_pass
         for i in range(n):
             self._ubo.write(uniforms[i])
-            if with_rgb:
-                self._clear_color.clear(*bg, 1.0)
-            self._clear_depth.clear(max_depth)
-            self._clear_instance.clear(depth=1.0)
-            fbo.use()
-            if with_rgb:
-                for tex, first, count in self._draws:
-                    tex.use(0)
-                    vao.render(moderngl.TRIANGLES, vertices=count, first=first)
-                fbo.read_into(frame.rgb[i], components=3, attachment=0)
-            else:
-                vao.render(moderngl.TRIANGLES, vertices=self._n_vertices)
-            if with_depth:
-                fbo.read_into(frame.depth[i], components=1, attachment=depth_at, dtype="f4")
-            if with_sem:
-                fbo.read_into(frame.instance[i], components=1, attachment=inst_at, dtype="i4")
+            if main_pass:
+                if with_rgb:
+                    self._clear_color.clear(*bg, 1.0)
+                self._clear_depth.clear(max_depth)
+                self._clear_instance.clear(depth=1.0)
+                fbo.use()
+                if with_rgb:
+                    for tex, first, count in self._draws:
+                        tex.use(0)
+                        vao.render(moderngl.TRIANGLES, vertices=count, first=first)
+                    fbo.read_into(frame.rgb[i], components=3, attachment=0)
+                else:
+                    vao.render(moderngl.TRIANGLES, vertices=self._n_vertices)
+                if with_depth:
+                    fbo.read_into(frame.depth[i], components=1, attachment=depth_at, dtype="f4")
+                if with_sem and not sem_pass:
+                    fbo.read_into(frame.instance[i], components=1, attachment=inst_at, dtype="i4")
+            if sem_pass:
+                self._semantic_pass(frame.instance[i])
         if with_sem:
-            # Ids come from the scene's own faces, so they index the table; "clip" skips numpy's bounds copy.
+            # Ids come from the scene's faces or id textures, which `Scene.validate` checked against the table;
+            # "clip" skips numpy's bounds copy.
             np.take(self._lut, frame.instance, out=frame.category, mode="clip")
         return frame
 
@@ -389,6 +489,7 @@ class Renderer:
                 obj.release()
         self._closed = True
         self._targets, self._scene_objects, self._textures, self._draws = [], [], [], []
+        self._sem_draws = None
 
     def __enter__(self) -> Renderer:
         return self
