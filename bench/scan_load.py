@@ -3,8 +3,12 @@
 A child process writes ``NNNNN-<hash>/`` into a temporary folder: a 20 m × 20 m house of 5 × 5 rooms whose
 floor and walls are finely tessellated (about 1.8 M triangles), with four 1024² JPEG textures in the plain
 GLB and two 1024² PNG instance textures in the semantic GLB (both z-up, as HM3D stores them). This process
-then loads it with `load_hm3d`, builds the navigation grid and renders 320×320 RGB + depth + semantics.
-Peak memory is the process's maximum resident set size after each stage. Prints one JSON line.
+then loads it with `load_hm3d`, builds the navigation grid and renders 320×320 RGB + depth + semantics from
+32 poses an agent could take: feet on sampled navigable points (inside the rooms, clear of the walls), the
+camera at its sensor height, random headings. It renders them twice: with the renderer's default frustum
+culling of the chunked meshes (``..._culled``, with the mean fraction of triangles drawn) and drawing every
+triangle (``chunk_triangles=None``, the figure before culling existed). Peak memory is the process's maximum
+resident set size after each stage (``after_render``: the default renderer's). Prints one JSON line.
 
     python bench/scan_load.py [--cell 0.025]
 """
@@ -145,6 +149,15 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
 
 
+def _fps(renderer, poses: list) -> float:
+    """Frames per second of two batches of ``poses``, after one warm-up batch of four."""
+    renderer.render_batch(poses[:4])
+    start = time.perf_counter()
+    for _ in range(2):
+        renderer.render_batch(poses)
+    return 2 * len(poses) / (time.perf_counter() - start)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cell", type=float, default=0.025, help="tessellation step in metres (smaller: more faces)")
@@ -154,9 +167,9 @@ def main() -> None:
         write_scene(Path(args.write), args.cell)
         return
     from ego2map.scenes.scans import ScanWarning, load_hm3d
-    from ego2map.sim.camera import CameraSpec, Pose
+    from ego2map.sim.camera import CameraSpec, Pose, camera_position
     from ego2map.sim.pathfinder import PathFinder
-    from ego2map.sim.renderer import Renderer
+    from ego2map.sim.renderer import CHUNK_CELL, Renderer
 
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
@@ -176,27 +189,36 @@ def main() -> None:
         nav_s = time.perf_counter() - start
         rss_nav = _rss_mib()
         spec = CameraSpec(width=320, height=320)
+        rng = np.random.default_rng(0)
+        poses = [Pose(tuple(pf.sample_navigable_point(rng)), float(rng.uniform(-math.pi, math.pi))) for _ in range(32)]
+        eyes = np.array([camera_position(p, spec) for p in poses])
+        size = ROOMS * ROOM
+        if not (((eyes[:, [0, 2]] > 0) & (eyes[:, [0, 2]] < size)).all() and (eyes[:, 1] < HEIGHT).all()):
+            raise SystemExit("bench poses must stand inside the house with the camera below the wall tops")
         start = time.perf_counter()
         renderer = Renderer(scene, spec)
         upload_s = time.perf_counter() - start
-        rng = np.random.default_rng(0)
-        poses = [Pose(tuple(pf.sample_navigable_point(rng)), float(rng.uniform(-math.pi, math.pi))) for _ in range(32)]
-        renderer.render_batch(poses[:4])
+        drawn = float(np.mean([renderer.drawn_fraction(p) for p in poses]))
+        culled_fps = _fps(renderer, poses)
+        renderer.close()
+        rss_render = _rss_mib()
         start = time.perf_counter()
-        frames = 0
-        for _ in range(2):
-            renderer.render_batch(poses)
-            frames += len(poses)
-        fps = frames / (time.perf_counter() - start)
+        renderer = Renderer(scene, spec, chunk_triangles=None)
+        whole_upload_s = time.perf_counter() - start
+        fps = _fps(renderer, poses)
         renderer.close()
     print(json.dumps({
         "triangles_rgb": len(scene.faces), "triangles_semantic": len(scene.semantic.faces),
         "textures_rgb": len(scene.textures), "id_textures": len(scene.semantic.id_textures),
         "files_mb": round(size_mb, 1), "write_s": round(write_s, 1), "load_s": round(load_s, 2),
         "navgrid_s": round(nav_s, 2), "navigable_m2": round(pf.navigable_area(), 1),
-        "renderer_upload_s": round(upload_s, 2), "render_fps_320_rgb_depth_semantic": round(fps, 1),
+        "renderer_upload_s": round(upload_s, 2), "renderer_upload_unchunked_s": round(whole_upload_s, 2),
+        "render_fps_320_rgb_depth_semantic": round(fps, 1),
+        "render_fps_320_rgb_depth_semantic_culled": round(culled_fps, 1),
+        "cull_speedup": round(culled_fps / fps, 2), "triangles_drawn_fraction": round(drawn, 3),
+        "chunk_cell_m": CHUNK_CELL,
         "peak_rss_mib": {"before_load": round(rss0), "after_load": round(rss_load), "after_navgrid": round(rss_nav),
-                         "after_render": round(_rss_mib())},
+                         "after_render": round(rss_render), "after_unculled_render": round(_rss_mib())},
         "lp_num_threads": os.environ.get("LP_NUM_THREADS", "default"),
     }))
 

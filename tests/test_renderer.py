@@ -1,5 +1,6 @@
 """Renderer: z-depth and its clamping, labels, the heading and image-axis conventions, the pinhole model for
-any size and field of view, batch/single agreement, shading, textures and fork safety."""
+any size and field of view, batch/single agreement, shading, textures, fork safety, and frustum culling of
+chunked meshes (conservative, merged draws, bit-identical frames)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,22 @@ import pytest
 
 from ego2map.errors import ConfigError, RendererError
 from ego2map.scenes.mesh_builder import MeshBuilder
+from ego2map.scenes.procedural import generate_house
 from ego2map.scenes.scene import Scene
 from ego2map.sim import renderer as renderer_module
-from ego2map.sim.camera import CameraSpec, Pose, forward_vector, view_matrix
-from ego2map.sim.renderer import AMBIENT, BACKGROUND_RGB, BOUNCE, DIFFUSE, Frame, Renderer
+from ego2map.sim.camera import CameraSpec, Pose, forward_vector, projection_matrix, view_matrix
+from ego2map.sim.renderer import (
+    AMBIENT,
+    BACKGROUND_RGB,
+    BOUNCE,
+    DIFFUSE,
+    Chunks,
+    Frame,
+    Renderer,
+    boxes_in_frustum,
+    expand_scene,
+    frustum_planes,
+)
 
 ORIGIN = Pose((0.0, 0.0, 0.0), 0.0)
 EYE_Y = CameraSpec().sensor_height
@@ -291,3 +304,120 @@ def test_renderer_survives_a_fork() -> None:
         _FORK_RENDERER = None
     assert child == pytest.approx([3.0, 3.0], abs=0.01)
     assert before == pytest.approx(3.0, abs=0.01) and after == pytest.approx(3.0, abs=0.01)
+
+
+# -- chunked meshes and frustum culling -----------------------------------------------------------------------
+
+
+def house_poses(scene: Scene, n: int, rng: np.random.Generator) -> list[Pose]:
+    """``n`` poses with the feet in the scene's rooms and random headings, then two from 3 m outside the
+    house: one facing it (sees nearly everything), one facing away (sees nothing)."""
+    poses = []
+    for _ in range(n):
+        region = scene.regions[int(rng.integers(len(scene.regions)))]
+        xmin, zmin, xmax, zmax = region.bounds
+        position = (float(rng.uniform(xmin, xmax)), region.floor_height, float(rng.uniform(zmin, zmax)))
+        poses.append(Pose(position, float(rng.uniform(-math.pi, math.pi))))
+    lo, hi = scene.bounds()
+    outside = (float(lo[0] + hi[0]) / 2, 0.0, float(hi[2]) + 3.0)
+    return [*poses, Pose(outside, 0.0), Pose(outside, math.pi)]
+
+
+def test_frustum_test_keeps_every_box_with_a_point_in_view() -> None:
+    rng = np.random.default_rng(0)
+    spec = CameraSpec(width=200, height=120, hfov=math.radians(70))
+    proj = projection_matrix(spec, renderer_module.CLIP_NEAR, renderer_module.CLIP_FAR).astype(np.float64)
+    kept = tested = 0
+    for _ in range(20):
+        pose = Pose(tuple(rng.uniform(-3, 3, 3)), float(rng.uniform(-math.pi, math.pi)))
+        view_proj = proj @ view_matrix(pose, spec).astype(np.float64)
+        lo = rng.uniform(-8, 8, (400, 3))
+        hi = lo + rng.uniform(0.01, 2.0, (400, 3))
+        keep = boxes_in_frustum(lo, hi, frustum_planes(view_proj))
+        # Points strictly inside each box and its 8 corners; a box is seen when one lands in the clip volume.
+        corners = np.stack(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij"), -1).reshape(1, 8, 3)
+        t = np.concatenate([corners.repeat(len(lo), 0), rng.random((len(lo), 200, 3))], axis=1)
+        points = lo[:, None] + t * (hi - lo)[:, None]
+        clip = np.concatenate([points, np.ones((*points.shape[:2], 1))], -1) @ view_proj.T
+        seen = (np.abs(clip[..., :3]) <= clip[..., 3:]).all(-1).any(-1)
+        assert keep[seen].all()
+        kept, tested = kept + keep.sum(), tested + len(keep)
+    assert 0.05 < kept / tested < 0.6  # the test does cull: most random boxes are out of a 70° view
+
+
+def test_visible_chunks_merge_into_one_draw_per_adjacent_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Six chunks over two textures' ranges; the mask stands in for the frustum test.
+    zeros = np.zeros((6, 3))
+    chunks = Chunks(np.array([0, 3, 9, 12, 18, 21]), np.array([3, 6, 3, 6, 3, 3]), zeros, zeros,
+                    np.array([0, 0, 0, 1, 1, 1]))
+    draws = renderer_module._DrawList([("a", 0, 12), ("b", 12, 12)], chunks)
+    mask = np.ones(6, bool)
+    monkeypatch.setattr(renderer_module, "boxes_in_frustum", lambda lo, hi, planes: mask)
+    planes = np.zeros((6, 4))
+    assert draws.textured(planes) == [("a", 0, 12), ("b", 12, 12)]  # a texture's range stays one draw
+    assert draws.spans(planes) == [(0, 24)]  # without textures, one draw over the texture boundary
+    mask[[2, 4]] = False
+    assert draws.textured(planes) == [("a", 0, 9), ("b", 12, 6), ("b", 21, 3)]
+    assert draws.spans(planes) == [(0, 9), (12, 6), (21, 3)]
+    assert draws.drawn(planes) == 18
+    assert draws.textured(None) == draws.draws and draws.spans(None) == [(0, 24)]
+
+
+def test_chunks_tile_the_buffer_with_tight_boxes_and_keep_each_texture_range() -> None:
+    scene = generate_house(seed=1)
+    whole, chunked = expand_scene(scene), expand_scene(scene, cell=1.0)
+    assert whole.chunks is None and chunked.draws == whole.draws
+    c = chunked.chunks
+    ends = c.first + c.count
+    assert c.first[0] == 0 and np.array_equal(c.first[1:], ends[:-1]) and ends[-1] == len(chunked.vertices)
+    assert 20 < len(c.first) < 2000
+    pos = chunked.vertices["pos"]
+    for k in range(len(c.first)):
+        p = pos[c.first[k]:ends[k]]
+        assert np.array_equal(c.lo[k], p.min(0)) and np.array_equal(c.hi[k], p.max(0))
+        _, first, count = chunked.draws[c.draw[k]]
+        assert first <= c.first[k] and ends[k] <= first + count
+        centroid = p.reshape(-1, 3, 3).mean(1)[:, [0, 2]].astype(np.float64)
+        assert (np.ptp(centroid, axis=0) < 1.0 + 1e-4).all()  # one grid cell
+    # Per texture, the same vertex records, only reordered.
+    records = f"V{chunked.vertices.dtype.itemsize}"
+    for _, first, count in whole.draws:
+        a, b = (np.sort(m.vertices[first:first + count].view(records)) for m in (whole, chunked))
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("outputs", [("rgb", "depth", "semantic"), ("depth", "semantic")])
+def test_culled_chunked_frames_are_bitwise_those_drawing_everything(monkeypatch: pytest.MonkeyPatch,
+                                                                     outputs: tuple[str, ...]) -> None:
+    scene = generate_house(seed=0)
+    poses = house_poses(scene, 24, np.random.default_rng(1))
+    spec = CameraSpec(width=128, height=96, hfov=math.radians(80))
+    with Renderer(scene, spec) as default, Renderer(scene, spec, chunk_triangles=None) as whole, \
+            Renderer(scene, spec, chunk_triangles=0) as culled:
+        # A procedural house is far below the threshold: one draw per texture, nothing culled.
+        assert default.drawn_fraction(poses[-1]) == 1.0
+        reference = whole.render_batch(poses, outputs)
+        frame = culled.render_batch(poses, outputs)
+        fractions = [culled.drawn_fraction(p) for p in poses]
+        # The same chunked buffer with every chunk drawn: culling alone changes no pixel.
+        monkeypatch.setattr(renderer_module, "boxes_in_frustum", lambda lo, hi, planes: np.ones(len(lo), bool))
+        unculled = culled.render_batch(poses, outputs)
+        assert culled.drawn_fraction(poses[0]) == 1.0
+    for name in ("rgb", "depth", "instance", "category"):
+        if getattr(reference, name) is not None:
+            assert np.array_equal(getattr(frame, name), getattr(unculled, name)), name
+    # The spatial sort only reorders faces across cells, which can flip a z-buffer tie where two faces meet:
+    # at most a few such pixels, at the same depth.
+    moved = reference.depth != frame.depth
+    for name in ("rgb", "instance"):
+        if getattr(reference, name) is not None:
+            moved |= (getattr(reference, name) != getattr(frame, name)).reshape((*moved.shape, -1)).any(-1)
+    assert moved.mean() < 1e-4
+    assert np.abs(reference.depth - frame.depth).max() < 1e-3
+    assert len(np.unique(frame.instance)) > 10
+    assert np.mean(fractions[:-2]) < 0.6 and fractions[-1] == 0.0 and fractions[-2] > 0.8
+
+
+def test_chunk_cell_must_be_positive() -> None:
+    with pytest.raises(RendererError, match="chunk_cell"):
+        Renderer(wall_scene(3.0), chunk_cell=0.0)

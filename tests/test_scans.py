@@ -188,6 +188,26 @@ def test_hm3d_renders_instance_per_texel_not_per_face(tmp_path):
     np.testing.assert_array_equal(only_sem.instance, frame.instance)
 
 
+def test_hm3d_chunked_culled_render_matches_the_single_draw(tmp_path):
+    # Both meshes chunked in 0.5 m cells (the rooms' faces are metres wide, so chunk boxes overlap cells).
+    scene = load_quietly(hm3d_scene(tmp_path))
+    rng = np.random.default_rng(0)
+    poses = [Pose((float(rng.uniform(0.3, 7.7)), 0.0, float(rng.uniform(0.3, 3.7))), float(rng.uniform(-4, 4)))
+             for _ in range(12)]
+    poses += [Pose((2.0, 0.0, 2.0), -math.pi / 2), Pose((4.0, 0.0, 2.0), 0.0), Pose((4.0, 0.0, 9.0), 0.0)]
+    spec = CameraSpec(width=48, height=40)
+    with Renderer(scene, spec, chunk_triangles=None) as whole, \
+            Renderer(scene, spec, chunk_triangles=0, chunk_cell=0.5) as culled:
+        fractions = [culled.drawn_fraction(p) for p in poses]
+        for outputs in (("rgb", "depth", "semantic"), ("semantic",)):
+            expected, got = whole.render_batch(poses, outputs), culled.render_batch(poses, outputs)
+            for name in ("rgb", "depth", "instance", "category"):
+                if getattr(expected, name) is not None:
+                    np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    assert len(np.unique(got.instance)) >= 4  # id texels of walls, shelf and floors
+    assert min(fractions) < 0.7 and fractions[-1] > 0.9  # from z = 9, facing the house, it sees all or most
+
+
 def test_hm3d_orientation_agent_stands_on_the_known_floor(tmp_path):
     # A node transform raises the whole asset by 0.5 m along its z (up): the floor comes out at y = 0.5.
     lift = trimesh.transformations.translation_matrix((0.0, 0.0, 0.5))
