@@ -1,5 +1,6 @@
 # A small RGBD ViT at 64×64 that learns something visible in minutes on a 2-core CPU, from random weights.
-# Both encoders are 4-block ViTs of width 192 on 8×8 patches; with random weights the whole map encoder trains.
+# Both encoders are 4-block ViTs of width 192 on 8×8 patches; with random weights the whole map encoder trains,
+# its embeddings included.
 model:
   rgbd_vit: vit_tiny_patch16_224
   map_vit: vit_tiny_patch16_224
@@ -15,6 +16,7 @@ model:
   map_img_size: 64
   embed_dim: 128
   map_trainable_blocks: 4
+  map_train_embeddings: true
   init: random
 data:
   img_size: 64

@@ -9,7 +9,13 @@ import test_train
 from ego2map.cli import main
 from ego2map.config import load_config
 from ego2map.dataset.inspect import statistics
-from ego2map.evaluate import evaluate_checkpoint, mean_absolute_error, retrieval_accuracy, train_mean_explorable
+from ego2map.evaluate import (
+    evaluate_checkpoint,
+    mean_absolute_error,
+    retrieval_accuracy,
+    retrieval_top1,
+    train_mean_explorable,
+)
 from ego2map.train.config import TrainConfig
 from ego2map.train.data import make_loader
 from ego2map.train.loop import Trainer
@@ -49,6 +55,16 @@ def test_the_two_directions_are_not_confused():
     # Both views lie nearest map 0, so view 1 retrieves the wrong map; each map retrieves its own view.
     views, maps = torch.tensor([[1.0, 0.0], [1.0, 0.2]]), torch.tensor([[1.0, 0.0], [0.0, 1.0]])
     assert retrieval_accuracy(views, maps) == (0.5, 1.0)
+
+
+def test_top1_indices_count_from_the_start_of_the_rows():
+    # Two batches of 3: within each, view j lies on map (j + 1) mod 3; map j's nearest view is then j − 1.
+    views = _features(6)
+    order = torch.tensor([2, 0, 1, 5, 3, 4])
+    i2m, m2i = retrieval_top1(views, views[order], 3)
+    assert i2m.tolist() == [1, 2, 0, 4, 5, 3]
+    assert m2i.tolist() == order.tolist()
+    assert retrieval_top1(views[:5], views[:5], 2)[0].tolist() == [0, 1, 2, 3]  # the fifth row is left out
 
 
 def test_last_partial_batch_is_left_out():
@@ -110,9 +126,17 @@ def test_eval_command_writes_the_table(data, runs, tmp_path, capsys):
     assert all(m["value"] is not None and math.isfinite(m["value"]) for m in full["metrics"].values())
     assert full["metrics"]["i2m"]["baseline"] == 25.0 and full["metrics"]["delta_theta"]["paper"] == 0.819
     assert "Δθ (rad)" in capsys.readouterr().out
+    # The first batch's retrievals name real validation samples, and the figure shows them.
+    keys = [b["key"] for b in make_loader(data, "val", replace(load_config(TrainConfig, None, TINY).data,
+                                                                batch_size=4), train=False)]
+    first = [k for batch in keys for k in batch][:4]
+    assert [r["key"] for r in full["retrieved"]] == first
+    assert all(r["map_retrieved"] in first and r["view_retrieved"] in first for r in full["retrieved"])
+    assert (runs / "full" / "retrievals.png").stat().st_size > 10_000
 
     assert main([*argv, "--checkpoint", str(runs / "no_angle"), "--out", str(tmp_path)]) == 0
     partial = json.loads((tmp_path / "eval.json").read_text())
+    assert partial["retrieved"] and (tmp_path / "retrievals.png").is_file()
     assert partial["metrics"]["delta_theta"]["value"] is None
     assert partial["metrics"]["delta_theta"]["baseline"] == full["metrics"]["delta_theta"]["baseline"]
     assert partial["metrics"]["delta_d"]["value"] is not None

@@ -191,6 +191,19 @@ def test_transform_rejects_bad_input_in_one_line(case, message):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("layout", ["numpy", "torch"])
+def test_transform_leaves_the_callers_frames_alone(layout):
+    # At the transform's own size nothing is resized, so in-place normalising would write into the input.
+    transform = Transform(32, (0.4, 0.5, 0.6), (0.2, 0.25, 0.3), 5.0)
+    rgb, depth = _frames(2, size=32)
+    rgb = rgb.astype(np.float32) / 255
+    frames = (rgb, depth) if layout == "numpy" else (torch.from_numpy(rgb), torch.from_numpy(depth))
+    before = [np.array(f).copy() for f in frames]
+    transform(*frames)
+    for f, b in zip(frames, before):
+        np.testing.assert_array_equal(np.asarray(f), b)
+
+
 def test_depth_unit_check_leaves_metres_alone():
     transform = Transform(32, (0.5,) * 3, (0.5,) * 3, 5.0)
     rgb, depth = _frames(1)

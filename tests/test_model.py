@@ -117,6 +117,14 @@ def test_map_encoder_freezes_all_but_its_last_blocks() -> None:
     assert all(not torch.equal(params[n], v) for n, v in trainable.items())
 
 
+def test_map_embeddings_learn_when_asked() -> None:
+    encoder = MapEncoder(tiny(map_depth=3, map_trainable_blocks=2, map_train_embeddings=True))
+    frozen = {n for n, p in encoder.named_parameters() if not p.requires_grad}
+    assert frozen and all(n.startswith("vit.blocks.0.") for n in frozen)
+    for name in ("vit.patch_embed.proj.weight", "vit.pos_embed", "vit.cls_token"):
+        assert encoder.get_parameter(name).requires_grad
+
+
 def test_too_many_trainable_map_blocks_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="exceeds the 2 blocks"):
         MapEncoder(tiny(map_trainable_blocks=3))

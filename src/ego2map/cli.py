@@ -1,4 +1,5 @@
-"""The ``ego2map`` command: ``scene generate``, ``scene show`` and ``demo``."""
+"""The ``ego2map`` command: scenes (``scene generate|show``), pre-training data (``data generate|stats|show``),
+``train``, ``eval``, ``export``, downstream navigation (``nav episodes|compare``) and the end-to-end ``demo``."""
 
 from __future__ import annotations
 
@@ -50,11 +51,16 @@ def cmd_scene_generate(args: argparse.Namespace) -> int:
 
 def cmd_scene_show(args: argparse.Namespace) -> int:
     from ego2map.scenes import load_scene
+    from ego2map.scenes.specs import SPEC_KINDS, parse_scenes
     from ego2map.sim.camera import CameraSpec
     from ego2map.sim.preview import show_scene
 
-    scene = load_scene(args.scene)
-    out = Path(args.out or Path(args.scene) / "preview.png")
+    if args.scene.partition(":")[0] in SPEC_KINDS:  # a spec: the first scene it names, previewed here
+        scene = parse_scenes([args.scene], split=args.split, category_map=args.category_map)[0].load()
+        out = Path(args.out or f"{scene.scene_id}.png")
+    else:
+        scene = load_scene(args.scene)
+        out = Path(args.out or Path(args.scene) / "preview.png")
     out.parent.mkdir(parents=True, exist_ok=True)
     show_scene(scene, out, views=args.views, spec=CameraSpec(width=args.width, height=args.width))
     print(f"wrote {out}")
@@ -77,7 +83,9 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
     from ego2map.scenes.specs import parse_scenes
 
     cfg = load_config(DataConfig, args.config, args.set or [])
-    train, val = parse_scenes(args.scenes), parse_scenes(args.val_scenes or [])
+    # With --split, HM3D directory specs follow HM3D's numbering: --scenes from the split, --val-scenes from val.
+    train = parse_scenes(args.scenes, split=args.split, category_map=args.category_map)
+    val = parse_scenes(args.val_scenes or [], split="val" if args.split else None, category_map=args.category_map)
     env_rank, env_size = _rank_from_env()
     rank = env_rank if args.rank is None else args.rank
     world = env_size if args.world_size is None else args.world_size
@@ -129,12 +137,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from ego2map.evaluate import evaluate_checkpoint, format_table, write_report
+    from ego2map.evaluate import evaluate_checkpoint, format_table, plot_retrievals, write_report
 
     result = evaluate_checkpoint(args.checkpoint, args.data, args.split, args.batch_size, args.device,
                                  progress=not args.no_progress)
     print(format_table(result))
-    for path in write_report(result, args.out or result["run"]):
+    out = Path(args.out or result["run"])
+    paths = write_report(result, out)
+    if result["retrieved"]:
+        plot_retrievals(result, out / "retrievals.png")
+        paths.append(out / "retrievals.png")
+    for path in paths:
         print(f"wrote {path}")
     return 0
 
@@ -152,8 +165,80 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from ego2map.demo import run_demo
 
-    run_demo(Path(args.out), houses=args.houses, quick=args.quick)
+    run_demo(Path(args.out), houses=args.houses, val_houses=args.val_houses, quick=args.quick)
     return 0
+
+
+# -- nav: downstream navigation with frozen encoders (ego2map.nav) -------------------------------------------
+
+
+def _nav_config(args: argparse.Namespace):
+    """NavConfig from ``--config``, the command's flags and ``--set KEY=VALUE`` overrides (flags win over YAML)."""
+    from ego2map.nav.config import load_nav_config
+
+    overrides = list(args.set or [])
+    for flag in ("task", "train_scenes", "val_scenes", "train_per_scene", "val_per_scene", "train_episodes",
+                 "val_episodes", "seed"):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides.append(f"{flag}={json.dumps(value)}")
+    return load_nav_config(args.config, overrides)
+
+
+def cmd_nav_episodes(args: argparse.Namespace) -> int:
+    from ego2map.nav.episodes import generate_episodes, save_episodes
+
+    cfg = _nav_config(args)
+    episodes = generate_episodes(args.scenes, cfg.task, args.per_scene, cfg.seed, cfg.env)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    save_episodes(args.out, episodes)
+    print(f"wrote {args.out}: {len(episodes)} {cfg.task} episodes from {len({e.scene for e in episodes})} scenes")
+    return 0
+
+
+def cmd_nav_compare(args: argparse.Namespace) -> int:
+    from ego2map.nav.benchmark import compare, format_table
+
+    out = Path(args.out)
+    table = compare(args.encoders, _nav_config(args), out, progress=not args.no_progress)
+    print(format_table(table))
+    for name in ("table.md", "table.json", "table.png"):
+        print(f"wrote {out / name}")
+    return 0
+
+
+def _add_nav_parser(sub) -> None:
+    nav = sub.add_parser("nav", help="downstream navigation with frozen encoders").add_subparsers(
+        dest="nav_cmd", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--task", choices=("objectnav", "r2r"), help="the task (default: the config's, objectnav)")
+    common.add_argument("--seed", type=int, help="seed of episodes, policy initialisation and shuffling")
+    common.add_argument("--config", help="YAML file of NavConfig fields, e.g. configs/nav-cpu.yaml")
+    common.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a NavConfig field, e.g. bc.epochs=10 or env.max_steps=300")
+
+    eps = nav.add_parser("episodes", parents=[common], help="generate navigation episodes into a JSONL file")
+    eps.add_argument("--scenes", nargs="+", required=True, help="scene specs, e.g. procedural:1000-1019")
+    eps.add_argument("--per-scene", type=int, default=10, help="episodes per scene")
+    eps.add_argument("--out", required=True, help="JSONL file to write")
+    eps.set_defaults(func=cmd_nav_episodes)
+
+    cmp = nav.add_parser("compare", parents=[common],
+                         help="train and evaluate one agent per frozen encoder; write a table, JSON and a plot")
+    cmp.add_argument("--encoders", nargs="+", required=True, metavar="SPEC",
+                     help="[LABEL=]SPEC each: an export folder, random:FOLDER or timm:MODEL[@SIZE]:WEIGHTS")
+    cmp.add_argument("--train-scenes", nargs="+", help="scenes of the training episodes")
+    cmp.add_argument("--val-scenes", nargs="+", help="scenes of the validation episodes (unseen in training)")
+    cmp.add_argument("--train-per-scene", type=int, help="training episodes per scene")
+    cmp.add_argument("--val-per-scene", type=int, help="validation episodes per scene")
+    cmp.add_argument("--train-episodes", help="JSONL file of training episodes (instead of --train-scenes)")
+    cmp.add_argument("--val-episodes", help="JSONL file of validation episodes (instead of --val-scenes)")
+    cmp.add_argument("--out", default="runs/nav", help="run folder; a rerun skips the encoders already done")
+    cmp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    cmp.set_defaults(func=cmd_nav_compare)
+
+
+# -- end of nav ------------------------------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,8 +258,11 @@ def build_parser() -> argparse.ArgumentParser:
     gen.set_defaults(func=cmd_scene_generate)
 
     show = scene.add_parser("show", help="plan + rendered RGB/depth/semantic views of a scene, as a PNG")
-    show.add_argument("scene", help="scene folder")
-    show.add_argument("--out", help="PNG to write (default SCENE/preview.png)")
+    show.add_argument("scene", help="scene folder, or a spec: procedural:N, hm3d:PATH, mp3d:PATH (its first scene)")
+    show.add_argument("--out", help="PNG to write (default SCENE/preview.png; SCENE_ID.png for a spec)")
+    show.add_argument("--split", choices=("train", "val"), help="HM3D directory specs: folders of this split only")
+    show.add_argument("--category-map", metavar="TSV",
+                      help="raw-category -> mpcat40 table for HM3D (default $EGO2MAP_CATEGORY_MAP)")
     show.add_argument("--views", type=int, default=4, help="how many rooms to render views from")
     show.add_argument("--width", type=int, default=320, help="square view size in pixels")
     show.set_defaults(func=cmd_scene_show)
@@ -182,7 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     data = sub.add_parser("data", help="the Ego²-Map pre-training set").add_subparsers(dest="data_cmd",
                                                                                        required=True)
     dgen = data.add_parser("generate", help="generate WebDataset shards from scenes (resumable, parallel)")
-    dgen.add_argument("--scenes", nargs="+", required=True, help="train scenes: procedural:0-199 or scene folders")
+    dgen.add_argument("--scenes", nargs="+", required=True,
+                      help="train scenes: procedural:0-199, hm3d:PATH, mp3d:PATH or scene folders")
+    dgen.add_argument("--split", choices=("train", "val"),
+                      help="HM3D directory specs follow HM3D's numbering: --scenes take this split, --val-scenes val")
+    dgen.add_argument("--category-map", metavar="TSV",
+                      help="raw-category -> mpcat40 table for HM3D (default $EGO2MAP_CATEGORY_MAP)")
     dgen.add_argument("--val-scenes", nargs="+", help="validation scenes (never shared with train)")
     dgen.add_argument("--out", required=True, help="output folder for shards, parts and manifest.json")
     dgen.add_argument("--workers", type=int, default=1, help="worker processes on this machine")
@@ -221,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--data", required=True, help="dataset folder written by `ego2map data generate`")
     ev.add_argument("--split", default="val", help="split to evaluate on (default val: held-out scenes)")
     ev.add_argument("--batch-size", type=int, default=128, help="triplets per retrieval batch (paper: 128)")
-    ev.add_argument("--out", help="folder for eval.md and eval.json (default: the run folder)")
+    ev.add_argument("--out", help="folder for eval.md, eval.json and retrievals.png (default: the run folder)")
     ev.add_argument("--device", help="torch device, e.g. cpu or cuda:1 (default: cuda when available)")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_eval)
@@ -233,9 +326,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the end-to-end demo on built-in procedural houses")
     demo.add_argument("--out", default="runs/demo", help="folder for the demo's outputs and report")
-    demo.add_argument("--houses", type=int, default=4, help="how many houses to generate")
+    demo.add_argument("--houses", type=int, default=12, help="training houses to generate")
+    demo.add_argument("--val-houses", type=int, default=4, help="held-out houses for validation")
     demo.add_argument("--quick", action="store_true", help="a tiny version for CI (seconds)")
     demo.set_defaults(func=cmd_demo)
+
+    _add_nav_parser(sub)
     return parser
 
 

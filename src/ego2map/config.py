@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -60,8 +61,12 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
-def load_config(cls: type[T], path: str | os.PathLike | None = None, overrides: list[str] = ()) -> T:
-    """Read ``cls`` from a YAML file (or its defaults when ``path`` is None), then apply overrides."""
+def load_config(cls: type[T], path: str | os.PathLike | None = None, overrides: list[str] = (),
+                prepare: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> T:
+    """Read ``cls`` from a YAML file (or its defaults when ``path`` is None), then apply overrides.
+
+    ``prepare`` rewrites the merged mapping before it becomes ``cls``, e.g. to convert degrees given in YAML.
+    """
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
@@ -71,4 +76,7 @@ def load_config(cls: type[T], path: str | os.PathLike | None = None, overrides: 
             data = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as exc:
             raise ConfigError(f"config file {p} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    return from_dict(cls, _merge(data, parse_overrides(list(overrides))), str(path or cls.__name__))
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {p} must hold a mapping of {cls.__name__} fields")
+    data = _merge(data, parse_overrides(list(overrides)))
+    return from_dict(cls, prepare(data) if prepare else data, str(path or cls.__name__))

@@ -23,7 +23,7 @@ from ego2map.dataset.config import DataConfig
 from ego2map.dataset.inspect import plot_samples, plot_statistics, statistics
 from ego2map.dataset.pipeline import generate
 from ego2map.errors import ConfigError, SceneError
-from ego2map.evaluate import evaluate_checkpoint, format_table, to_markdown, write_report
+from ego2map.evaluate import evaluate_checkpoint, format_table, plot_retrievals, to_markdown, write_report
 from ego2map.fileio import atomic_write
 from ego2map.hub import export_encoder
 from ego2map.scenes import Scene, load_scene
@@ -37,13 +37,16 @@ from ego2map.train.loop import Trainer
 
 T = TypeVar("T")
 PRESETS = Path(__file__).resolve().parents[2] / "configs"
-# Training: cpu-small on the demo set; the quick version takes two steps of a small batch.
-DEMO_TRAIN = ["epochs=15"]
+# Training: cpu-small on the demo set, a fixed number of steps so that the demo's time is predictable; the quick
+# version takes two steps of a small batch.
+DEMO_TRAIN = ["steps=600"]
 QUICK_TRAIN = ["steps=2", "data.batch_size=4", "data.workers=0", "log_every=1"]
 VAL_SEED = 1000  # validation houses are numbered from here, apart from the training ones
+PREVIEWS = 4  # houses drawn in the report
 
-# The demo's dataset: the paper's rules, fewer viewpoints per house.
-DEMO_DATA = ["viewpoints.max_points=60"]
+# The demo's dataset: the paper's rules with fewer viewpoints per house, views rendered at 128 px (cpu-small
+# sees them at 64) and the map's frames at 64 px, which keeps data generation to a few minutes.
+DEMO_DATA = ["viewpoints.max_points=100", "view_width=128", "map_frame_size=64"]
 QUICK_DATA = ["viewpoints.max_points=8", "view_width=96", "map_frame_size=64", "house.rooms=[3, 5]"]
 
 
@@ -85,22 +88,27 @@ class _Stages:
         return result
 
 
-def run_demo(out: Path, houses: int = 4, quick: bool = False) -> Path:
-    """Run the demo into ``out``; returns the path of the report."""
+def run_demo(out: Path, houses: int = 12, val_houses: int = 4, quick: bool = False) -> Path:
+    """Run the demo into ``out`` with ``houses`` training and ``val_houses`` held-out houses (one each when
+    ``quick``); returns the path of the report."""
+    if houses < 1 or val_houses < 1:
+        raise ConfigError(f"the demo needs at least one training and one validation house, got {houses} and "
+                          f"{val_houses}")
     out.mkdir(parents=True, exist_ok=True)
-    n_train = 1 if quick else houses
+    n_train, n_val = (1, 1) if quick else (houses, val_houses)
     data_cfg = load_config(DataConfig, None, QUICK_DATA if quick else DEMO_DATA)
     stage = _Stages()
 
     train = [SceneRef("procedural", str(s)) for s in range(n_train)]
-    val = [SceneRef("procedural", str(VAL_SEED + s)) for s in range(1 if quick else max(1, houses // 4))]
+    val = [SceneRef("procedural", str(VAL_SEED + s)) for s in range(n_val)]
     scenes = stage("generate houses", lambda: [
         _house(int(r.arg), out / "scenes" / r.scene_id, data_cfg) for r in tqdm(train, desc="houses")])
 
     spec = CameraSpec(width=160, height=160) if quick else CameraSpec()
-    previews = [out / f"{s.scene_id}.png" for s in scenes]
+    shown = scenes[:PREVIEWS]
+    previews = [out / f"{s.scene_id}.png" for s in shown]
     stage("render previews", lambda: [show_scene(s, p, views=2 if quick else 4, spec=spec)
-                                      for s, p in zip(scenes, tqdm(previews, desc="previews"))])
+                                      for s, p in zip(shown, tqdm(previews, desc="previews"))])
     fps = stage("renderer throughput", lambda: _throughput(scenes[0], 64 if quick else 320))
     print(f"[demo] renderer: {fps:.0f} frames/s (RGB + depth + semantics, 320x320)")
 
@@ -128,6 +136,8 @@ def run_demo(out: Path, houses: int = 4, quick: bool = False) -> Path:
     result = stage("evaluate", lambda: evaluate_checkpoint(run, data, "val", batch_size=eval_batch))
     write_report(result, out)
     print(format_table(result))
+    if result["retrieved"]:
+        stage("retrieval figure", lambda: plot_retrievals(result, out / "retrievals.png", n=3 if quick else 6))
     stage("export encoder", lambda: export_encoder(run, out / "encoder"))
 
     summary = {
@@ -207,7 +217,10 @@ lengths (the paper's Figure 5)</figcaption></figure>
 the semantic map with the path from blue (source) to red (target), and an angular pair</figcaption></figure>
 <h2>Pre-training (cpu-small)</h2>
 <figure><img src="losses.png" width="70%"><figcaption>Training losses of the three objectives</figcaption></figure>
-<h2>Evaluation on the held-out house</h2>{_markdown_table(evaluation_md)}
+<h2>Evaluation on held-out houses</h2>{_markdown_table(evaluation_md)}
+<figure><img src="retrievals.png" width="80%"><figcaption>Validation triplets: the source and target views,
+their map, and the map the model retrieved for the two views among the maps of the first evaluation batch
+</figcaption></figure>
 <h2>Houses</h2><table><tr><th>house</th><th>rooms</th><th>kinds</th><th>instances</th><th>triangles</th></tr>
 {rows}</table>
 <h2>Plans and views</h2>{images}

@@ -217,6 +217,8 @@ class Transform:
                 raise InputError(f"float rgb must lie in 0..1, got {lo:.4g}..{hi:.4g}; pass uint8 0–255 or divide "
                                  "by 255")
             unit = _resize(rgb.float(), self.size)
+            if unit is rgb:  # neither converted nor resized: normalising in place would write into the caller's frames
+                unit = unit.clone()
         else:
             raise InputError(f"rgb must be uint8 (0–255) or float (0..1), got {rgb.dtype}")
         return _normalize(unit, self.mean, self.std)
@@ -235,7 +237,7 @@ class Transform:
         if hi > limit:
             raise InputError(f"depth reaches {hi:.4g}, beyond {limit:g} m: it must be in metres (millimetres? divide "
                              "by 1000)")
-        return _resize(depth.clamp_(0, self.max_depth), self.size).div_(self.max_depth)
+        return _resize(depth.clamp(0, self.max_depth), self.size).div_(self.max_depth)
 
 
 # -- the encoder ----------------------------------------------------------------------------------------------

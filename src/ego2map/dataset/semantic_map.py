@@ -131,8 +131,10 @@ class MapBuilder:
 
 # -- drawing --------------------------------------------------------------------------------------------------
 
+# Unexplored space is black, not white: most of a map is unexplored, and against white the light palette colours
+# and the floor barely register, so a small map encoder trained from scratch gives every map the same feature.
 MAP_COLORS = np.zeros((N_CODES, 3), np.uint8)
-MAP_COLORS[UNEXPLORED] = (255, 255, 255)
+MAP_COLORS[UNEXPLORED] = (0, 0, 0)
 MAP_COLORS[FREE] = (230, 230, 230)
 MAP_COLORS[OBSTACLE] = (128, 128, 128)
 MAP_COLORS[FIRST_CLASS:] = SMNET_PALETTE

@@ -17,14 +17,16 @@ def mean_absolute_error(prediction: torch.Tensor, target: torch.Tensor) -> float
     return (prediction.double() - target.double()).abs().mean().item()
 
 
-def retrieval_accuracy(views_emb: torch.Tensor, maps_emb: torch.Tensor,
-                       batch_size: int | None = None) -> tuple[float, float]:
-    """Top-1 accuracy (fractions) of I→M and M→I retrieval; row j of ``views_emb`` c^I (N, D) and of
-    ``maps_emb`` c^M (N, D) is a positive pair, the other rows of its batch are the negatives.
+def retrieval_top1(views_emb: torch.Tensor, maps_emb: torch.Tensor,
+                   batch_size: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row indices of the top-1 map of every view (I→M) and of the top-1 view of every map (M→I); row j of
+    ``views_emb`` c^I (N, D) and of ``maps_emb`` c^M (N, D) is a positive pair, the other rows of its batch are
+    the negatives.
 
     The rows are cut into consecutive batches of ``batch_size`` (default: one batch of all N) and the last
-    partial batch is left out, as the paper evaluates with fixed batches of 128. Similarity is the cosine, as
-    in training; the temperature scales every logit alike and cannot change the top-1.
+    partial batch is left out, as the paper evaluates with fixed batches of 128: both results cover the
+    first ``batch_size × (N // batch_size)`` rows. Similarity is the cosine, as in training; the temperature
+    scales every logit alike and cannot change the top-1.
     """
     size = batch_size or len(views_emb)
     batches = len(views_emb) // size
@@ -34,7 +36,13 @@ def retrieval_accuracy(views_emb: torch.Tensor, maps_emb: torch.Tensor,
     views = F.normalize(views_emb[:used].float(), dim=-1).view(batches, size, -1)
     maps = F.normalize(maps_emb[:used].float(), dim=-1).view(batches, size, -1)
     similarity = views @ maps.transpose(1, 2)  # (batches, views, maps)
-    target = torch.arange(size, device=similarity.device)
-    i2m = (similarity.argmax(dim=2) == target).double().mean().item()
-    m2i = (similarity.argmax(dim=1) == target).double().mean().item()
-    return i2m, m2i
+    offset = torch.arange(batches, device=similarity.device)[:, None] * size
+    return (similarity.argmax(dim=2) + offset).flatten(), (similarity.argmax(dim=1) + offset).flatten()
+
+
+def retrieval_accuracy(views_emb: torch.Tensor, maps_emb: torch.Tensor,
+                       batch_size: int | None = None) -> tuple[float, float]:
+    """Top-1 accuracy (fractions) of I→M and M→I retrieval within batches, as `retrieval_top1` finds it."""
+    i2m, m2i = retrieval_top1(views_emb, maps_emb, batch_size)
+    target = torch.arange(len(i2m), device=i2m.device)
+    return (i2m == target).double().mean().item(), (m2i == target).double().mean().item()

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from ego2map.config import from_dict
 from ego2map.dataset.inspect import read_manifest, statistics
 from ego2map.errors import ConfigError, Ego2MapError
-from ego2map.evaluate.metrics import mean_absolute_error, retrieval_accuracy
+from ego2map.evaluate.metrics import mean_absolute_error, retrieval_top1
 from ego2map.fileio import atomic_write
 from ego2map.model.ego2map import Ego2MapModel
 from ego2map.train.config import TrainConfig
@@ -95,7 +95,9 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
 
     Δθ and Δd average over every sample; retrieval runs within consecutive batches of ``batch_size`` triplets
     in manifest order, the last partial batch left out. A metric whose objective the checkpoint did not train
-    has value None. The result is JSON-ready: see `write_report`.
+    has value None. ``retrieved`` lists, for each triplet of the first batch, its sample key and the keys of
+    the map and of the views pair the model retrieved for it (empty without the contrastive objective). The
+    result is JSON-ready: see `write_report`.
     """
     if batch_size < 1:
         raise ConfigError(f"the retrieval batch size must be ≥ 1, got {batch_size}")
@@ -115,6 +117,7 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
     model.eval().to(device)
 
     columns: dict[str, list] = defaultdict(list)
+    keys: list[str] = []
     # forward() turns c^I and c^M into the InfoNCE loss only; hooks on Π_i and Π_m keep the embeddings from
     # the same single encoder pass that gives the predictions.
     hooks = [model.views_head.register_forward_hook(_keep(columns, "views")),
@@ -123,6 +126,7 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
         with torch.inference_mode():
             for batch in tqdm(loader, desc=f"eval {split}", disable=not progress):
                 out = model({k: v.to(device) for k, v in batch.items() if torch.is_tensor(v)})
+                keys += batch["key"]
                 columns["angle"].append(batch["angle"])
                 columns["explorable"].append(batch["explorable"])
                 for key in ("pred_angle", "pred_explorable"):
@@ -146,9 +150,14 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
         values["delta_theta"] = mean_absolute_error(cols["pred_angle"], cols["angle"])
     if "pred_explorable" in cols:
         values["delta_d"] = mean_absolute_error(cols["pred_explorable"], cols["explorable"])
+    retrieved = []
     if "views" in cols:
-        i2m, m2i = retrieval_accuracy(cols["views"], cols["maps"], batch_size)
-        values["i2m"], values["m2i"] = 100.0 * i2m, 100.0 * m2i
+        i2m, m2i = retrieval_top1(cols["views"], cols["maps"], batch_size)
+        target = torch.arange(len(i2m))
+        values["i2m"] = 100.0 * (i2m == target).double().mean().item()
+        values["m2i"] = 100.0 * (m2i == target).double().mean().item()
+        retrieved = [{"key": keys[j], "map_retrieved": keys[i2m[j]], "view_retrieved": keys[m2i[j]]}
+                     for j in range(batch_size)]
     run = file.parent.parent if file.parent.name == "checkpoints" else file.parent
     return {
         "checkpoint": str(file), "run": str(run), "step": int(state["step"]), "data": str(data_root),
@@ -157,6 +166,7 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
         "metrics": {m.key: {"name": m.name, "unit": m.unit, "objective": m.objective, "value": values[m.key],
                             "baseline": baselines[m.key], "baseline_is": baseline_is[m.key], "paper": m.paper}
                     for m in METRICS},
+        "retrieved": retrieved,
     }
 
 

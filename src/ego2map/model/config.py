@@ -30,7 +30,10 @@ class ModelConfig:
     ViT-B/16 and ``map_vit=vit_base_patch32_clip_quickgelu_224`` with OpenAI's ViT-B/32 (OpenAI's towers use
     QuickGELU; open_clip's plain ``ViT-B-32`` uses GELU and matches ``vit_base_patch32_clip_224``).
     ``objectives`` switches the three losses (the paper's ablation models 1–7). ``drop_path`` is the RGBD
-    encoder's stochastic-depth rate; the mostly frozen map encoder gets none.
+    encoder's stochastic-depth rate; the mostly frozen map encoder gets none. ``map_train_embeddings`` also
+    trains the map encoder's patch and position embeddings, class token and pre-norm, which the paper keeps
+    from CLIP; a randomly initialised map encoder needs it, or its frozen random position embeddings leave it
+    nearly blind to where on the map anything lies.
     """
 
     rgbd_vit: str = "vit_small_patch16_224"
@@ -39,6 +42,7 @@ class ModelConfig:
     map_img_size: int = 224
     embed_dim: int = 512
     map_trainable_blocks: int = 3
+    map_train_embeddings: bool = False
     init: str = "random"
     rgbd_weights: str | None = None
     map_weights: str | None = None

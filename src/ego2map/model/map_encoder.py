@@ -18,7 +18,8 @@ class MapEncoder(nn.Module):
 
     Only the last ``cfg.map_trainable_blocks`` blocks and the final norm (and ``fc_norm`` for average-pooled
     ViTs) learn; the patch embedding, position embedding, CLS token, pre-norm and earlier blocks are frozen
-    with ``requires_grad=False``, so they get no gradient and an optimiser leaves them untouched.
+    with ``requires_grad=False``, so they get no gradient and an optimiser leaves them untouched. With
+    ``cfg.map_train_embeddings`` everything but the earlier blocks learns.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -31,7 +32,8 @@ class MapEncoder(nn.Module):
         if cfg.map_trainable_blocks > depth:
             raise ConfigError(f"model.map_trainable_blocks={cfg.map_trainable_blocks} exceeds the {depth} blocks "
                               f"of {cfg.map_vit}")
-        self.vit.requires_grad_(False)
+        self.vit.requires_grad_(cfg.map_train_embeddings)
+        self.vit.blocks.requires_grad_(False)
         trainable = [*self.vit.blocks[depth - cfg.map_trainable_blocks:], self.vit.norm, self.vit.fc_norm]
         for module in trainable:
             module.requires_grad_(True)

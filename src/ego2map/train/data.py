@@ -206,8 +206,15 @@ def _normalize(x: torch.Tensor, mean: Sequence[float], std: Sequence[float]) -> 
 
 def map_image(labels: np.ndarray, path_rc: np.ndarray | None, opts: DataOptions) -> np.ndarray:
     """The (size − 1)² uint8 map image of a stored grid and path, with the ablation switches of ``opts``; the
-    first row and column are cut off so that the source lies exactly at the image centre."""
-    image = draw_map(labels, path_rc if opts.map_path else None, semantics=opts.map_semantics, space=opts.map_space)
+    first row and column are cut off so that the source lies exactly at the image centre.
+
+    The path is drawn about two pixels wide at the encoder's input size (an odd number of cells, at least 3):
+    a 3-cell line on a 240-cell map shrunk to 64 pixels would fade to a faint sub-pixel trace.
+    """
+    cells_per_pixel = (len(labels) - 1) / opts.map_img_size
+    width = max(3, 2 * round(cells_per_pixel) + 1)
+    image = draw_map(labels, path_rc if opts.map_path else None, semantics=opts.map_semantics, space=opts.map_space,
+                     path_width=width)
     return image[1:, 1:]
 
 
