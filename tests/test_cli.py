@@ -53,7 +53,7 @@ def test_quick_demo_writes_a_report(tmp_path):
     assert f'src="{summary["houses"][0]["id"]}.png"' in report
     assert (tmp_path / "demo" / f"{summary['houses'][0]['id']}.png").is_file()
     assert summary["dataset"]["samples"]["train"] > 0 and summary["dataset"]["samples"]["val"] > 0
-    for figure in ("data_stats.png", "data_samples.png", "losses.png"):
+    for figure in ("data_stats.png", "data_samples.png", "losses.png", "retrievals.png", "heldout.png"):
         assert (tmp_path / "demo" / figure).is_file() and f'src="{figure}"' in report
     evaluation = json.loads((tmp_path / "demo/eval.json").read_text())
     assert set(evaluation["metrics"]) == set(summary["evaluation"]["metrics"])

@@ -198,10 +198,10 @@ def test_transform_leaves_the_callers_frames_alone(layout):
     rgb, depth = _frames(2, size=32)
     rgb = rgb.astype(np.float32) / 255
     frames = (rgb, depth) if layout == "numpy" else (torch.from_numpy(rgb), torch.from_numpy(depth))
-    before = [np.array(f).copy() for f in frames]
+    before = [f.copy() for f in (rgb, depth)]
     transform(*frames)
-    for f, b in zip(frames, before):
-        np.testing.assert_array_equal(np.asarray(f), b)
+    for f, b in zip((rgb, depth), before):  # torch.from_numpy shares the arrays' memory
+        np.testing.assert_array_equal(f, b)
 
 
 def test_depth_unit_check_leaves_metres_alone():

@@ -133,7 +133,12 @@ def run_demo(out: Path, houses: int = 12, val_houses: int = 4, quick: bool = Fal
     stage("loss curves", lambda: plot_losses(run / "metrics.csv", out / "losses.png"))
     val_samples = counts["val"]
     eval_batch = min(128, 2 ** int(np.log2(max(val_samples, 2))))
-    result = stage("evaluate", lambda: evaluate_checkpoint(run, data, "val", batch_size=eval_batch))
+    # Every saved checkpoint, not only the last, so that the report shows how held-out results grow with training.
+    checkpoints = sorted((run / "checkpoints").glob("step-*.pt"))
+    results = stage("evaluate", lambda: [evaluate_checkpoint(c, data, "val", batch_size=eval_batch)
+                                         for c in tqdm(checkpoints, desc="checkpoints")])
+    result = results[-1]
+    plot_heldout(results, out / "heldout.png")
     write_report(result, out)
     print(format_table(result))
     if result["retrieved"]:
@@ -146,7 +151,8 @@ def run_demo(out: Path, houses: int = 12, val_houses: int = 4, quick: bool = Fal
         "render_fps_320": round(fps, 1),
         "dataset": {"folder": str(data), "samples": counts, "statistics": summary_stats,
                     "skipped_scenes": manifest["skipped"]},
-        "evaluation": {"batch": eval_batch, "metrics": result["metrics"]},
+        "evaluation": {"batch": eval_batch, "metrics": result["metrics"],
+                       "by_step": {r["step"]: {k: m["value"] for k, m in r["metrics"].items()} for r in results}},
         "stage_seconds": {k: round(v, 2) for k, v in stage.seconds.items()},
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=1).encode())
@@ -175,6 +181,32 @@ def plot_losses(metrics_csv: Path, out: Path) -> None:
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def plot_heldout(results: list[dict], out: Path) -> None:
+    """Held-out retrieval accuracy and Δd of successive checkpoints against the step, beside their baselines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in results]
+    fig, (acc, dist) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for key, label in (("i2m", "I→M"), ("m2i", "M→I")):
+        acc.plot(steps, [r["metrics"][key]["value"] for r in results], marker="o", label=label)
+    acc.axhline(results[-1]["metrics"]["i2m"]["baseline"], color="gray", ls="--", label="chance")
+    acc.set_title(f"retrieval in batches of {results[-1]['batch_size']} (%)", fontsize=9)
+    dist.plot(steps, [r["metrics"]["delta_d"]["value"] for r in results], marker="o", label="Δd")
+    baseline = results[-1]["metrics"]["delta_d"]["baseline"]
+    if baseline is not None:
+        dist.axhline(baseline, color="gray", ls="--", label="train mean")
+    dist.set_title("explorable-distance error (m)", fontsize=9)
+    for ax in (acc, dist):
+        ax.set_xlabel("step")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
@@ -218,6 +250,8 @@ the semantic map with the path from blue (source) to red (target), and an angula
 <h2>Pre-training (cpu-small)</h2>
 <figure><img src="losses.png" width="70%"><figcaption>Training losses of the three objectives</figcaption></figure>
 <h2>Evaluation on held-out houses</h2>{_markdown_table(evaluation_md)}
+<figure><img src="heldout.png" width="80%"><figcaption>Held-out results of the checkpoints saved during training
+</figcaption></figure>
 <figure><img src="retrievals.png" width="80%"><figcaption>Validation triplets: the source and target views,
 their map, and the map the model retrieved for the two views among the maps of the first evaluation batch
 </figcaption></figure>

@@ -156,10 +156,21 @@ def _result(extractor: FeatureExtractor, spec: str, rows: list[dict], training: 
 
 
 def compare(specs: Sequence[str], cfg: NavConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Train and evaluate one agent per encoder spec; writes the run folder and returns the table's JSON."""
-    out = Path(out)
+    """Train and evaluate one agent per encoder spec; writes the run folder and returns the table's JSON.
+
+    Runs with ``cfg.threads`` torch threads and restores the caller's count afterwards: the count changes the
+    order of float reductions, so leaving it changed would alter the numbers of later work in the process.
+    """
+    previous = torch.get_num_threads()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    try:
+        return _compare(specs, cfg, Path(out), progress)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _compare(specs: Sequence[str], cfg: NavConfig, out: Path, progress: bool) -> dict[str, Any]:
     if not specs:
         raise ConfigError("no encoders to compare; pass --encoders DIR [DIR ...]")
     # Every spec is checked before any work, so a typo costs seconds rather than the encoders before it.
