@@ -36,6 +36,14 @@ def test_generate_from_yaml_config(tmp_path):
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--set", "colour=red"], "unknown key"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--config", "{tmp}/no.yaml"],
          "config file not found"),
+        # Wrong types and values are caught while reading the config, before any work starts.
+        (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--set", "clutter=abc"], "clutter must be a number"),
+        (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--set", "rooms=abc"], "a list of 2 integers"),
+        (["data", "generate", "--scenes", "procedural:0", "--out", "{tmp}/d", "--set", "view_width=-5"],
+         "must be positive"),
+        (["data", "generate", "--scenes", "procedural:0", "--out", "{tmp}/d", "--set", "paths.turn_deg=abc"],
+         "turn_deg must be a number"),
+        (["train", "--data", "{tmp}/d", "--out", "{tmp}/r", "optim.lr=abc"], "lr must be a number"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(tmp_path, capsys, argv, message):

@@ -109,7 +109,7 @@ def test_compare_writes_one_row_per_encoder_and_resumes(tmp_path, encoder, capsy
 
 
 @pytest.mark.parametrize("spec, message", [
-    ("timm:vit_tiny_patch16_224", "timm:MODEL:WEIGHTS_FILE"),
+    ("timm:vit_tiny_patch16_224", "timm:MODEL[@SIZE]:WEIGHTS_FILE"),
     ("timm:vit_tiny_patch16_224:/nowhere/clip.pt", "weights file not found"),
     ("timm:no_such_vit:{weights}", "unknown timm model"),
     ("/nowhere/encoder", "holds no exported encoder"),

@@ -189,6 +189,9 @@ def test_malformed_episode_files_name_the_line(tmp_path, episodes):
         assert "\n" not in str(info.value), why
     with pytest.raises(Ego2MapError, match="cannot read episodes file"):
         load_episodes(tmp_path / "missing.jsonl")
+    (tmp_path / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
+    with pytest.raises(Ego2MapError, match="not a JSONL episodes file"):
+        load_episodes(tmp_path / "image.png")
 
 
 def test_env_episode_contract(envs, episodes):

@@ -103,10 +103,15 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _per_split(name: str, split: str) -> str:
+    """``name`` for the train split, ``stem-split.png`` for another, so that figures of two splits coexist."""
+    return name if split == "train" else f"{Path(name).stem}-{split}{Path(name).suffix}"
+
+
 def cmd_data_stats(args: argparse.Namespace) -> int:
     from ego2map.dataset.inspect import plot_statistics, statistics
 
-    out = Path(args.out or Path(args.data) / "stats.png")
+    out = Path(args.out or Path(args.data) / _per_split("stats.png", args.split))
     summary = plot_statistics(statistics(args.data, args.split), out, f"{args.data} ({args.split})")
     print(json.dumps(summary))
     print(f"wrote {out}")
@@ -116,7 +121,7 @@ def cmd_data_stats(args: argparse.Namespace) -> int:
 def cmd_data_show(args: argparse.Namespace) -> int:
     from ego2map.dataset.inspect import plot_samples
 
-    out = Path(args.out or Path(args.data) / "samples.png")
+    out = Path(args.out or Path(args.data) / _per_split("samples.png", args.split))
     n = plot_samples(args.data, out, args.n, args.split)
     print(f"wrote {out} ({n} samples)")
     return 0
@@ -130,7 +135,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = load_config(TrainConfig, args.config, args.overrides)
     trainer = Trainer(cfg, args.data, args.out)
     last = trainer.fit(progress=not args.no_progress)
-    if trainer.dist.is_main:
+    if trainer.dist.is_main and not last:
+        print(f"{args.out} already holds all {trainer.total_steps} steps of this run; nothing to do")
+    elif trainer.dist.is_main:
         shown = {k: round(v, 4) for k, v in last.items() if k not in ("epoch",)}
         print(f"trained {trainer.step}/{trainer.total_steps} steps into {args.out}: {json.dumps(shown)}")
     return 0
@@ -291,14 +298,14 @@ def build_parser() -> argparse.ArgumentParser:
     dgen.set_defaults(func=cmd_data_generate)
     dstats = data.add_parser("stats", help="the paper's Figure 5: angular offsets, explorable distance, path length")
     dstats.add_argument("data", help="dataset folder")
-    dstats.add_argument("--out", help="PNG to write (default DATA/stats.png)")
-    dstats.add_argument("--split", default="train")
+    dstats.add_argument("--out", help="PNG to write (default DATA/stats.png, DATA/stats-val.png for val)")
+    dstats.add_argument("--split", default="train", help="split to describe (default train)")
     dstats.set_defaults(func=cmd_data_stats)
     dshow = data.add_parser("show", help="views and maps of a few samples, as a PNG")
     dshow.add_argument("data", help="dataset folder")
-    dshow.add_argument("--n", type=int, default=8, help="how many samples")
-    dshow.add_argument("--out", help="PNG to write (default DATA/samples.png)")
-    dshow.add_argument("--split", default="train")
+    dshow.add_argument("--n", type=int, default=8, help="how many samples (default 8)")
+    dshow.add_argument("--out", help="PNG to write (default DATA/samples.png, DATA/samples-val.png for val)")
+    dshow.add_argument("--split", default="train", help="split to show (default train)")
     dshow.set_defaults(func=cmd_data_show)
 
     train = sub.add_parser("train", help="pre-train the RGBD encoder (run under torchrun for several GPUs or nodes)")

@@ -74,6 +74,11 @@ class DataConfig:
             raise ConfigError(f"jpeg_quality must lie in [90, 100], got {self.jpeg_quality}")
         if self.shard_size < 1:
             raise ConfigError("shard_size must be positive")
+        if min(self.view_width, self.map_frame_size) < 1 or not 0 < self.view_hfov_deg < 180:
+            raise ConfigError(f"view_width and map_frame_size must be positive and view_hfov_deg in (0, 180), got "
+                              f"{self.view_width}, {self.map_frame_size} and {self.view_hfov_deg}")
+        if not 0 < self.min_depth < self.max_depth or self.explore_step <= 0 or self.map_turn_deg <= 0:
+            raise ConfigError("need 0 < min_depth < max_depth, and explore_step and map_turn_deg > 0")
 
     def view_camera(self) -> CameraSpec:
         return CameraSpec(width=self.view_width, height=self.view_width, hfov=math.radians(self.view_hfov_deg),

@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import re
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -182,6 +183,10 @@ def _compare(specs: Sequence[str], cfg: NavConfig, out: Path, progress: bool) ->
     record = _config_record(cfg, out)
     resume = (out / "config.json").is_file()
     train_eps, val_eps = _episodes(cfg, "train", out, resume), _episodes(cfg, "val", out, resume)
+    shared = sorted({e.scene for e in train_eps} & {e.scene for e in val_eps})
+    if shared:
+        print(f"warning: {len(shared)} validation scenes are training scenes too ({', '.join(shared[:3])}…); the "
+              "results will not measure generalisation to unseen houses", file=sys.stderr)
     _write_json(out / "config.json", record)
 
     def finished(x: FeatureExtractor) -> dict | None:

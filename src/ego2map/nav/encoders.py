@@ -147,7 +147,7 @@ def _timm(rest: str, label: str, image_size: int, device: str, batch: int) -> Fe
     name, sep, weights = rest.partition(":")
     name, _, size_text = name.partition("@")
     if not sep or not name or not weights:
-        raise ConfigError(f"bad encoder spec 'timm:{rest}': use timm:MODEL:WEIGHTS_FILE, e.g. "
+        raise ConfigError(f"bad encoder spec 'timm:{rest}': use timm:MODEL[@SIZE]:WEIGHTS_FILE, e.g. "
                           "timm:vit_base_patch16_clip_224.openai:/models/clip-vit-b16.pt")
     try:
         size = int(size_text) if size_text else image_size
@@ -180,5 +180,5 @@ def load_extractor(spec: str, *, seed: int = 0, image_size: int = 64, device: st
         return _timm(body.removeprefix("timm:"), label, image_size, device, batch)
     if ":" in body.split("/")[0] and not Path(body).exists():
         raise ConfigError(f"bad encoder spec {spec!r}: use an export folder, random:FOLDER or "
-                          "timm:MODEL:WEIGHTS_FILE")
+                          "timm:MODEL[@SIZE]:WEIGHTS_FILE")
     return _exported(body, label, device, batch)

@@ -148,9 +148,12 @@ def load_episodes(path: str | os.PathLike) -> list[Episode]:
     """Read a JSONL file written by `save_episodes`; `Ego2MapError` names the file and the bad line."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise Ego2MapError(f"cannot read episodes file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise Ego2MapError(f"{path} is not a JSONL episodes file (not UTF-8 text); write one with "
+                           "`ego2map nav episodes`") from None
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -159,7 +162,7 @@ def load_episodes(path: str | os.PathLike) -> list[Episode]:
             out.append(Episode.from_dict(json.loads(line)))
         except ValueError as exc:  # json.JSONDecodeError is a ValueError
             raise Ego2MapError(f"malformed episodes file {path}, line {lineno}: {exc}; regenerate it with "
-                               "ego2map.nav.generate_episodes") from None
+                               "`ego2map nav episodes`") from None
     return out
 
 
