@@ -32,6 +32,7 @@ def test_generate_from_yaml_config(tmp_path):
     "argv, message",
     [
         (["scene", "show", "{tmp}/missing"], "scene file not found"),
+        (["scene", "show", "foo:bar"], "use procedural:0-199, hm3d:PATH, mp3d:PATH"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--rooms", "2-3"], "rooms must be"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--set", "colour=red"], "unknown key"),
         (["scene", "generate", "--seed", "1", "--out", "{tmp}/x", "--config", "{tmp}/no.yaml"],

@@ -55,7 +55,8 @@ def cmd_scene_show(args: argparse.Namespace) -> int:
     from ego2map.sim.camera import CameraSpec
     from ego2map.sim.preview import show_scene
 
-    if args.scene.partition(":")[0] in SPEC_KINDS:  # a spec: the first scene it names, previewed here
+    # A spec (the first scene it names, previewed here); an unknown "kind:" that is no folder gets the spec error.
+    if args.scene.partition(":")[0] in SPEC_KINDS or (":" in args.scene and not Path(args.scene).exists()):
         scene = parse_scenes([args.scene], split=args.split, category_map=args.category_map)[0].load()
         out = Path(args.out or f"{scene.scene_id}.png")
     else:
