@@ -13,6 +13,7 @@ import torch.multiprocessing as mp
 from ego2map.config import load_config
 from ego2map.dataset.config import DataConfig
 from ego2map.dataset.pipeline import generate
+from ego2map.errors import ConfigError
 from ego2map.scenes.specs import parse_scenes
 from ego2map.train.config import TrainConfig
 from ego2map.train.distributed import DistInfo
@@ -88,6 +89,13 @@ def _ddp_worker(rank: int, data, out, port: int) -> None:
     if rank == 0:
         torch.save(trainer.model.state_dict(), out / "ddp.pt")
     torch.distributed.destroy_process_group()
+
+
+def test_resuming_with_other_settings_names_what_changed(data, tmp_path):
+    Trainer(load_config(TrainConfig, None, [*TINY, "steps=2"]), data, tmp_path / "run").fit(progress=False)
+    other = Trainer(load_config(TrainConfig, None, [*TINY, "steps=3", "optim.lr=1e-3"]), data, tmp_path / "run")
+    with pytest.raises(ConfigError, match=r"\(optim\.lr, steps differ\)"):
+        other.resume()
 
 
 def test_two_process_ddp_equals_one_process_on_the_whole_batch(data, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import types
@@ -78,6 +79,11 @@ def _matches(value: Any, hint: Any) -> bool:
 def _typed(value: Any, hint: Any, where: str) -> Any:
     """``value`` checked against the field's type, so that a wrong value fails here in one line rather than as
     a traceback deep inside the work; integers given for floats become floats."""
+    floats = hint is float or float in typing.get_args(hint)
+    if floats and isinstance(value, str):
+        # YAML 1.1 reads exponents without a dot (1e-4) as strings; they are numbers to anyone typing them.
+        with contextlib.suppress(ValueError):
+            value = float(value)
     if not _matches(value, hint):
         raise ConfigError(f"{where} must be {_describe(hint)}, got {value!r}")
     return float(value) if hint is float else value

@@ -49,6 +49,18 @@ def _atomic_save(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _changed_keys(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested config dicts."""
+    keys = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += _changed_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(f"{prefix}{key}")
+    return keys
+
+
 class Trainer:
     """Trains an `Ego2MapModel` on a dataset folder into ``out`` (checkpoints, metrics, config)."""
 
@@ -111,7 +123,11 @@ class Trainer:
             return False
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
         if state["config"] != json.dumps(asdict(self.cfg)) or state["total_steps"] != self.total_steps:
-            raise ConfigError(f"{self.out} holds a run with another configuration; use a new --out to start afresh")
+            # Through JSON both sides, so that tuples and the lists they were saved as compare equal.
+            changed = _changed_keys(json.loads(state["config"]), json.loads(json.dumps(asdict(self.cfg))))
+            changed = changed or ["the dataset's size and so the total steps"]
+            raise ConfigError(f"{self.out} holds a run with another configuration ({', '.join(changed[:4])} "
+                              "differ); rerun with the run's own settings to resume, or use a new --out")
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
