@@ -249,6 +249,11 @@ def _add_nav_parser(sub) -> None:
 # -- end of nav ------------------------------------------------------------------------------------------------
 
 
+def _add_category_map(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--category-map", metavar="TSV",
+                        help="raw-category -> mpcat40 table for HM3D (default $EGO2MAP_CATEGORY_MAP)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ego2map", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -269,8 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("scene", help="scene folder, or a spec: procedural:N, hm3d:PATH, mp3d:PATH (its first scene)")
     show.add_argument("--out", help="PNG to write (default SCENE/preview.png; SCENE_ID.png for a spec)")
     show.add_argument("--split", choices=("train", "val"), help="HM3D directory specs: folders of this split only")
-    show.add_argument("--category-map", metavar="TSV",
-                      help="raw-category -> mpcat40 table for HM3D (default $EGO2MAP_CATEGORY_MAP)")
+    _add_category_map(show)
     show.add_argument("--views", type=int, default=4, help="how many rooms to render views from")
     show.add_argument("--width", type=int, default=320, help="square view size in pixels")
     show.set_defaults(func=cmd_scene_show)
@@ -282,8 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="train scenes: procedural:0-199, hm3d:PATH, mp3d:PATH or scene folders")
     dgen.add_argument("--split", choices=("train", "val"),
                       help="HM3D directory specs follow HM3D's numbering: --scenes take this split, --val-scenes val")
-    dgen.add_argument("--category-map", metavar="TSV",
-                      help="raw-category -> mpcat40 table for HM3D (default $EGO2MAP_CATEGORY_MAP)")
+    _add_category_map(dgen)
     dgen.add_argument("--val-scenes", nargs="+", help="validation scenes (never shared with train)")
     dgen.add_argument("--out", required=True, help="output folder for shards, parts and manifest.json")
     dgen.add_argument("--workers", type=int, default=1, help="worker processes on this machine")

@@ -44,5 +44,9 @@ def retrieval_accuracy(views_emb: torch.Tensor, maps_emb: torch.Tensor,
                        batch_size: int | None = None) -> tuple[float, float]:
     """Top-1 accuracy (fractions) of I→M and M→I retrieval within batches, as `retrieval_top1` finds it."""
     i2m, m2i = retrieval_top1(views_emb, maps_emb, batch_size)
-    target = torch.arange(len(i2m), device=i2m.device)
-    return (i2m == target).double().mean().item(), (m2i == target).double().mean().item()
+    return top1_accuracy(i2m), top1_accuracy(m2i)
+
+
+def top1_accuracy(top1: torch.Tensor) -> float:
+    """Fraction of rows whose top-1 (a `retrieval_top1` result) is their own pair: row j retrieving j."""
+    return (top1 == torch.arange(len(top1), device=top1.device)).double().mean().item()

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from ego2map.config import from_dict
 from ego2map.dataset.inspect import read_manifest, statistics
 from ego2map.errors import ConfigError, Ego2MapError
-from ego2map.evaluate.metrics import mean_absolute_error, retrieval_top1
+from ego2map.evaluate.metrics import mean_absolute_error, retrieval_top1, top1_accuracy
 from ego2map.fileio import atomic_write
 from ego2map.model.ego2map import Ego2MapModel
 from ego2map.train.config import TrainConfig
@@ -153,9 +153,7 @@ def evaluate_checkpoint(run_or_checkpoint: str | Path, data_root: str | Path, sp
     retrieved = []
     if "views" in cols:
         i2m, m2i = retrieval_top1(cols["views"], cols["maps"], batch_size)
-        target = torch.arange(len(i2m))
-        values["i2m"] = 100.0 * (i2m == target).double().mean().item()
-        values["m2i"] = 100.0 * (m2i == target).double().mean().item()
+        values["i2m"], values["m2i"] = 100.0 * top1_accuracy(i2m), 100.0 * top1_accuracy(m2i)
         retrieved = [{"key": keys[j], "map_retrieved": keys[i2m[j]], "view_retrieved": keys[m2i[j]]}
                      for j in range(batch_size)]
     run = file.parent.parent if file.parent.name == "checkpoints" else file.parent

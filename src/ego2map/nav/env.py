@@ -25,8 +25,8 @@ an object, one step inside the success radius.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -70,20 +70,6 @@ class NavTaskConfig:
             raise ConfigError(f"invalid navigation task settings: {self}")
         if not (self.success_distance_objectnav > self.forward_step and self.success_distance_r2r > 0):
             raise ConfigError("success distances must be positive, and the ObjectNav one longer than a step")
-
-    @classmethod
-    def from_dict(cls, cfg: Mapping) -> NavTaskConfig:
-        """Build from a config mapping; ``turn_angle_deg`` (degrees) is accepted in place of ``turn_angle``."""
-        cfg = dict(cfg)
-        if "turn_angle_deg" in cfg:
-            if "turn_angle" in cfg:
-                raise ConfigError("navigation config gives both turn_angle and turn_angle_deg; keep one")
-            cfg["turn_angle"] = math.radians(float(cfg.pop("turn_angle_deg")))
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(cfg) - known)
-        if unknown:
-            raise ConfigError(f"unknown navigation config keys {unknown}; known: {sorted(known)} and turn_angle_deg")
-        return cls(**cfg)
 
     def success_distance(self, task: str) -> float:
         """The success distance of ``task`` (``objectnav`` or ``r2r``)."""
